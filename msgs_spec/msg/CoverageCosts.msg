@@ -1,0 +1,6 @@
+# Per-field coverage costs at one step, used by the dual coordinator and for logging.
+std_msgs/Header header        # stamp = evaluation time
+uint32 step                   # simulation/control step index
+float64[] costs               # per-field coverage cost J_m (normalised units)
+float64 max_cost              # max over fields of costs (normalised units)
+uint16 live_robots            # number of robots alive/reporting at this step

@@ -1,0 +1,155 @@
+"""Environment for every ROS 2 process of this project (pure Python, no rclpy import).
+
+Every process we start gets:
+  - RMW_IMPLEMENTATION=rmw_fastrtps_cpp
+  - ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (project rule)
+  - ROS_DOMAIN_ID: one per run, so concurrent runs on a host never hear each other
+  - FASTRTPS_DEFAULT_PROFILES_FILE=config/fastdds_loopback.xml: all traffic on
+    127.0.0.1/SHM and discovery past the rmw's 32-process cap. If that file failed to
+    load, Fast DDS would silently fall back to multicast on all interfaces, so a missing
+    file is an error here.
+
+Real robots talk across hosts (e.g. through a bridge) and opt out of the loopback
+profile explicitly with COVERAGE_DDS_PROFILE=none: then FASTRTPS_DEFAULT_PROFILES_FILE
+is left as the base environment has it. COVERAGE_DDS_PROFILE=<path> uses another
+profile file instead; unset or empty means PROFILE_PATH.
+
+The rest of the environment is passed through unchanged: the ROS wheels re-exec Python
+once to set LD_LIBRARY_PATH and mark it with _ROS_WHEELS_BOOTSTRAP_COMPLETE=1; a child
+that inherits the marker without the library path cannot load libtinyxml2.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import random
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+PROFILE_PATH = str(Path(__file__).resolve().parent.parent / "config" / "fastdds_loopback.xml")
+LOCK_DIR = "/tmp/coverage_ros_domains"
+DOMAIN_RANGE = range(1, 101)
+RMW = "rmw_fastrtps_cpp"
+
+# Claims made implicitly by ros_environment(); kept alive for the life of this process.
+_implicit_claims: list["DomainClaim"] = []
+
+
+class DomainClaim(int):
+    """A domain id (an int) that also holds the flock on its lock file.
+
+    The claim lasts until release() (or `with`, or process exit). The lock fd is not
+    inherited by children, so the claiming process (the launcher) must outlive the run.
+    """
+
+    _fd: int | None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing drops the flock
+            self._fd = None
+
+    def __enter__(self) -> "DomainClaim":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+def _ports_free(domain_id: int) -> bool:
+    """True if the RTPS discovery ports of participant 0 are free on 127.0.0.1.
+
+    7400+250*id is the multicast discovery port, 7410+250*id the first unicast
+    metatraffic port. This catches DDS processes that do not use our lock files.
+    """
+    base = 7400 + 250 * domain_id
+    for port in (base, base + 10):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as e:
+                if e.errno == errno.EADDRINUSE:
+                    return False
+                raise
+    return True
+
+
+def free_domain_id(rng: random.Random | None = None) -> DomainClaim:
+    """Claim a ROS domain id in 1..100 that no other run on this host is using.
+
+    Method: an exclusive, non-blocking fcntl.flock on /tmp/coverage_ros_domains/<id>.lock
+    (the kernel drops it when the holder dies, so no stale claims), plus a bind probe of
+    the id's discovery ports to skip domains used by foreign DDS processes. Ids are tried
+    in random order (rng) so parallel runs rarely contend. The returned value is an int
+    that holds the lock; keep it referenced for as long as the run lasts.
+    """
+    rng = rng or random.Random()
+    os.makedirs(LOCK_DIR, exist_ok=True)
+    ids = list(DOMAIN_RANGE)
+    rng.shuffle(ids)
+    for i in ids:
+        fd = os.open(os.path.join(LOCK_DIR, f"{i}.lock"), os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        if not _ports_free(i):
+            os.close(fd)
+            continue
+        claim = DomainClaim(i)
+        claim._fd = fd
+        return claim
+    raise RuntimeError(f"no free ROS domain id in {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1}")
+
+
+def ros_environment(domain_id: int | None = None, base: dict | None = None) -> dict:
+    """Copy of `base` (default os.environ) with this project's ROS/DDS settings.
+
+    ROS_DOMAIN_ID: `domain_id` if given, else the base's ROS_DOMAIN_ID if set, else a
+    domain claimed with free_domain_id() and held until this process exits.
+    Raises FileNotFoundError if the loopback profile is needed but missing.
+    """
+    env = dict(os.environ if base is None else base)
+    if domain_id is None and env.get("ROS_DOMAIN_ID", "") == "":
+        claim = free_domain_id()
+        _implicit_claims.append(claim)
+        domain_id = claim
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["RMW_IMPLEMENTATION"] = RMW
+
+    choice = env.get("COVERAGE_DDS_PROFILE", "")
+    if choice.lower() != "none":
+        profile = choice or PROFILE_PATH
+        if not os.path.isfile(profile):
+            raise FileNotFoundError(f"Fast DDS profile not found: {profile}")
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = os.path.abspath(profile)
+    return env
+
+
+def shm_clean(venv_bin: str | None = None) -> bool:
+    """Remove Fast DDS shared-memory files left by dead (e.g. SIGKILLed) processes.
+
+    Runs `<venv_bin>/fastdds shm clean` (default: this interpreter's bin dir); it only
+    removes segments whose owner is gone. Returns False if the tool is absent or fails.
+    """
+    venv_bin = venv_bin or os.path.dirname(sys.executable)
+    tool = os.path.join(venv_bin, "fastdds")
+    if not os.access(tool, os.X_OK):
+        return False
+    env = dict(os.environ)
+    # The wrapper runs `python3` from PATH; make that the venv's interpreter.
+    env["PATH"] = venv_bin + os.pathsep + env.get("PATH", "")
+    try:
+        r = subprocess.run([tool, "shm", "clean"], env=env, capture_output=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return r.returncode == 0
