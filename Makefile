@@ -22,6 +22,7 @@ $(DEPS_STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt
+	$(PY) -c "import sysconfig, pathlib; pathlib.Path(sysconfig.get_paths()['purelib'], 'coverage_project.pth').write_text(str(pathlib.Path.cwd()) + '\n')"
 	touch $@
 
 $(MSGS_STAMP): $(DEPS_STAMP) $(MSGS_SRC) scripts/build_msgs.sh

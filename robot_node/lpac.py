@@ -1,0 +1,194 @@
+"""LPAC policy: CNN perception, graph-filter GNN communication, MLP action (paper, Sec. III-B).
+
+The network is a short composition of three modules.  Its forward pass splits into the per-robot
+stages a decentralized robot runs: perceive its own input, then for each graph-filter layer K
+hops of neighbour sums (one network round each), then act.  ``staged_forward`` runs exactly those
+stages with explicit neighbour sums; it equals the batched forward.
+
+Graph filter:  Z_l = sum_{k=0..K} S^k X_{l-1} H_lk,  X_l = ReLU(Z_l),  S = D^-1/2 A D^-1/2
+(A without self loops; an isolated robot's hops are zero).
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from world_sim.config import Config, ModelConfig
+from .perception import NUM_CHANNELS
+
+CHECKPOINT_FORMAT = 1
+
+
+def shift_operator(adjacency: torch.Tensor) -> torch.Tensor:
+    """S = D^-1/2 A D^-1/2 for (..., N, N) adjacency; rows of isolated nodes are zero."""
+    a = adjacency.to(torch.float32)
+    deg = a.sum(-1)
+    inv = torch.where(deg > 0, deg.clamp(min=1.0).rsqrt(), torch.zeros_like(deg))
+    return inv[..., :, None] * a * inv[..., None, :]
+
+
+class Perception(nn.Module):
+    """3 x [3x3 conv, stride 1, zero padding, BatchNorm, LeakyReLU] -> flatten -> linear -> LeakyReLU."""
+
+    def __init__(self, m: ModelConfig, image_px: int):
+        super().__init__()
+        layers, ch = [], NUM_CHANNELS
+        for _ in range(m.cnn_layers):
+            layers += [nn.Conv2d(ch, m.cnn_channels, m.cnn_kernel_px, stride=1, padding=m.cnn_kernel_px // 2),
+                       nn.BatchNorm2d(m.cnn_channels), nn.LeakyReLU()]
+            ch = m.cnn_channels
+        self.convs = nn.Sequential(*layers)
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(ch * image_px * image_px, m.cnn_feature_dim), nn.LeakyReLU())
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.head(self.convs(images))
+
+
+class GraphFilter(nn.Module):
+    """Z = sum_{k=0..K} S^k X H_k (+ bias), one linear tap per hop."""
+
+    def __init__(self, in_dim: int, out_dim: int, hops: int):
+        super().__init__()
+        self.taps = nn.ModuleList(nn.Linear(in_dim, out_dim, bias=(k == 0)) for k in range(hops + 1))
+
+    @property
+    def hops(self) -> int:
+        return len(self.taps) - 1
+
+    def combine(self, hop_values: list[torch.Tensor]) -> torch.Tensor:
+        """Z from the hop values [X, SX, S^2 X, ...] (what a robot holds after K rounds)."""
+        return sum(tap(y) for tap, y in zip(self.taps, hop_values))
+
+    def forward(self, x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        hop_values = [x]
+        for _ in range(self.hops):
+            hop_values.append(shift @ hop_values[-1])
+        return self.combine(hop_values)
+
+
+class LpacNet(nn.Module):
+    def __init__(self, m: ModelConfig, image_px: int):
+        super().__init__()
+        self.perception = Perception(m, image_px)
+        dims = [m.cnn_feature_dim] + [m.gnn_hidden_dim] * m.gnn_layers
+        self.gnn = nn.ModuleList(GraphFilter(a, b, m.gnn_hops) for a, b in zip(dims[:-1], dims[1:]))
+        mlp, width = [], dims[-1]
+        for _ in range(m.mlp_layers):
+            mlp += [nn.Linear(width, m.mlp_hidden_dim), nn.LeakyReLU()]
+            width = m.mlp_hidden_dim
+        self.action = nn.Sequential(*mlp, nn.Linear(width, 2))
+        # Actions are learnt normalised; the normalisation travels with the weights.
+        self.register_buffer("action_mean", torch.zeros(2))
+        self.register_buffer("action_std", torch.ones(2))
+
+    def forward(self, images: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+        """images (B, N, C, H, W), adjacency (B, N, N) -> normalised actions (B, N, 2)."""
+        b, n = images.shape[:2]
+        x = self.perception(images.reshape(b * n, *images.shape[2:])).reshape(b, n, -1)
+        shift = shift_operator(adjacency)
+        for layer in self.gnn:
+            x = torch.relu(layer(x, shift))
+        return self.action(x)
+
+
+def staged_forward(net: LpacNet, images: torch.Tensor, adjacency: np.ndarray) -> torch.Tensor:
+    """Decentralized reference: each robot perceives, sums what its neighbours send, and acts.
+
+    images (N, C, H, W); adjacency (N, N).  Per hop, robot i receives (y_j, deg_j) from each
+    in-range j and forms sum_j y_j / sqrt(deg_i deg_j); nothing else crosses between robots.
+    """
+    n = len(adjacency)
+    nbrs = [np.flatnonzero(adjacency[i]) for i in range(n)]
+    deg = [len(nb) for nb in nbrs]
+    x = [net.perception(images[i:i + 1])[0] for i in range(n)]
+    for layer in net.gnn:
+        hops = [[x[i]] for i in range(n)]
+        for _ in range(layer.hops):
+            sent = [h[-1] for h in hops]               # what each robot broadcasts this round
+            for i in range(n):
+                hops[i].append(neighbour_sum(hops[i][0], deg[i], [(sent[j], deg[j]) for j in nbrs[i]]))
+        x = [torch.relu(layer.combine(hops[i])) for i in range(n)]
+    return torch.stack([net.action(xi) for xi in x])
+
+
+def neighbour_sum(like: torch.Tensor, own_degree: int, received: list[tuple[torch.Tensor, int]]) -> torch.Tensor:
+    """One hop at one robot: sum_j y_j / sqrt(deg_i deg_j) over the packets it received."""
+    out = torch.zeros_like(like)
+    for y, d in received:
+        out = out + y / float(np.sqrt(own_degree * d))
+    return out
+
+
+class CheckpointError(RuntimeError):
+    """A model file is missing, unreadable, or was built for another configuration."""
+
+
+def _model_keys(cfg: Config) -> dict:
+    """The settings a checkpoint must share with the run that loads it."""
+    return {"model": dataclasses.asdict(cfg.model),
+            "sensing": dataclasses.asdict(cfg.sensing),
+            "comm.comm_radius_m": cfg.comm.comm_radius_m,
+            "world.size_m": cfg.world.size_m}
+
+
+class LpacPolicy:
+    """A trained LpacNet with the config it was built for; produces velocities in m/s."""
+
+    def __init__(self, net: LpacNet, cfg: Config, meta: dict | None = None):
+        self.net, self.cfg, self.meta = net.eval(), cfg, meta or {}
+
+    @classmethod
+    def new(cls, cfg: Config) -> "LpacPolicy":
+        return cls(LpacNet(cfg.model, cfg.sensing.cnn_map_px), cfg)
+
+    def save(self, path: str | Path, meta: dict | None = None) -> None:
+        path = Path(path)
+        payload = {"format": CHECKPOINT_FORMAT, "state_dict": self.net.state_dict(),
+                   "config": self.cfg.to_dict(), "keys": _model_keys(self.cfg), "meta": meta or self.meta}
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save(payload, tmp)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path, cfg: Config) -> "LpacPolicy":
+        path = Path(path)
+        if not path.is_file():
+            raise CheckpointError(f"LPAC model file '{path}' does not exist")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises several types for a corrupt file
+            raise CheckpointError(f"LPAC model file '{path}' is unreadable or corrupt: {exc}") from exc
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"LPAC model file '{path}' is not a format-{CHECKPOINT_FORMAT} checkpoint")
+        want, have = _model_keys(cfg), payload["keys"]
+        diffs = [f"{k}: checkpoint {have.get(k)!r} vs config {v!r}" for k, v in want.items() if have.get(k) != v]
+        if diffs:
+            raise CheckpointError(f"LPAC model file '{path}' was built for another config: " + "; ".join(diffs))
+        net = LpacNet(cfg.model, cfg.sensing.cnn_map_px)
+        try:
+            net.load_state_dict(payload["state_dict"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"LPAC model file '{path}' does not match the network: {exc}") from exc
+        return cls(net, cfg, payload.get("meta"))
+
+    def _to_velocity(self, normalised: torch.Tensor) -> np.ndarray:
+        v = (normalised * self.net.action_std + self.net.action_mean).double().numpy()
+        speed = np.linalg.norm(v, axis=-1, keepdims=True)
+        vmax = self.cfg.dynamics.max_speed_m_per_s
+        return v * np.minimum(1.0, vmax / np.maximum(speed, 1e-12))
+
+    @torch.no_grad()
+    def act_batched(self, inputs: np.ndarray, adjacency: np.ndarray, positions_m=None) -> np.ndarray:
+        """Velocities (N, 2) for the whole swarm from the batched network (same graph)."""
+        x = torch.from_numpy(np.asarray(inputs, np.float32))[None]
+        a = torch.from_numpy(np.asarray(adjacency, bool))[None]
+        return self._to_velocity(self.net(x, a)[0])
+
+    @torch.no_grad()
+    def act_staged(self, inputs: np.ndarray, adjacency: np.ndarray) -> np.ndarray:
+        return self._to_velocity(staged_forward(self.net, torch.from_numpy(np.asarray(inputs, np.float32)),
+                                                np.asarray(adjacency, bool)))

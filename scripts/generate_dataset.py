@@ -1,0 +1,122 @@
+"""Imitation dataset for LPAC: single-field environments driven by an expert or a learned policy.
+
+Every sampled state stores, for each robot, what that robot perceives (the 4-channel input), the
+communication graph and the clairvoyant CVT action (the label).  With --policy CKPT the robots are
+driven by that LPAC checkpoint instead (DAgger: its states, the expert's labels), mixed with the
+expert by --expert-prob.  One shard per environment, written atomically: a rerun resumes.
+
+    python scripts/generate_dataset.py --out data/lpac/bc --envs 48
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worker process
+
+import argparse
+import sys
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from robot_node.controllers import SwarmView, clairvoyant_goals  # noqa: E402
+from robot_node.perception import swarm_inputs  # noqa: E402
+from world_sim.config import load_config  # noqa: E402
+from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
+from world_sim.world import goal_velocity  # noqa: E402
+
+
+@dataclass
+class Args:
+    out: str = "data/lpac/bc"
+    config: str | None = None
+    envs: int = 48
+    first_env: int = 0
+    robots: int = 32
+    gaussians: int = 32            # single field: M = 4 x 8 Gaussians in one
+    steps: int = 500
+    sample_every: int = 10         # 51 states per env; about 60% near-converged
+    workers: int = 2
+    seed: int = 1000               # env e uses seed + e (held out: evaluate uses seeds < 1000)
+    policy: str | None = None      # LPAC checkpoint for DAgger rollouts
+    expert_prob: float = 0.0       # with --policy: chance per step that the expert drives
+
+
+def parse_args() -> Args:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, default in vars(Args()).items():
+        kind = type(default) if default is not None else str
+        p.add_argument("--" + name.replace("_", "-"), type=kind, default=default)
+    return Args(**vars(p.parse_args()))
+
+
+class _Driver:
+    """Expert-labelled rollout controller: records the label, then acts (expert or policy)."""
+    needs = {"robot_maps"}
+
+    def __init__(self, cfg, policy, expert_prob, rng, record_steps):
+        self.cfg, self.policy, self.expert_prob, self.rng = cfg, policy, expert_prob, rng
+        self.record_steps, self.step, self.samples = record_steps, 0, []
+
+    def __call__(self, view: SwarmView, cfg):
+        expert = goal_velocity(view.positions_m, clairvoyant_goals(view), cfg)
+        inputs = None
+        if self.step in self.record_steps or self.policy is not None:
+            inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
+        if self.step in self.record_steps:
+            self.samples.append((self.step, inputs.astype(np.float16), view.adjacency.astype(np.uint8),
+                                 expert.astype(np.float32), view.positions_m.astype(np.float32)))
+        self.step += 1
+        if self.policy is None or self.rng.random() < self.expert_prob:
+            return expert
+        return self.policy.act_batched(inputs, view.adjacency, view.positions_m)
+
+
+def make_env_config(args: Args):
+    return load_config(args.config, {"fields.num_fields": 1, "fields.gaussians_per_field": args.gaussians,
+                                     "robots.num_robots": args.robots, "episode.num_steps": args.steps})
+
+
+def generate_env(job) -> str:
+    args, env = job
+    out = Path(args.out) / f"shard_{env:05d}.npz"
+    if out.exists():
+        return "skipped"
+    import torch
+    torch.set_num_threads(1)
+    cfg = make_env_config(args)
+    policy = None
+    if args.policy:
+        from robot_node.lpac import LpacPolicy
+        policy = LpacPolicy.load(args.policy, cfg)
+    rng = np.random.default_rng(args.seed + env)
+    driver = _Driver(cfg, policy, args.expert_prob, rng, set(range(0, args.steps, args.sample_every)))
+    Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
+    steps, inputs, adj, actions, pos = zip(*driver.samples)
+    tmp = out.with_suffix(".tmp.npz")
+    np.savez(tmp, step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
+             actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)
+    os.replace(tmp, out)
+    return "written"
+
+
+def main():
+    from tqdm import tqdm
+    args = parse_args()
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    jobs = [(args, e) for e in range(args.first_env, args.first_env + args.envs)]
+    written = skipped = 0
+    with get_context("spawn").Pool(args.workers) as pool:
+        for status in tqdm(pool.imap_unordered(generate_env, jobs), total=len(jobs), desc="envs"):
+            written += status == "written"
+            skipped += status == "skipped"
+    shards = len(list(Path(args.out).glob("shard_*.npz")))
+    print(f"envs_written={written} envs_skipped={skipped} shards={shards} out={args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,222 @@
+"""Train LPAC by imitation of the clairvoyant CVT (paper, Sec. III-C).  One file, config on top.
+
+Paper profile (--profile paper): Adam, lr 1e-4, weight decay 1e-3, batch 100 graphs, 100 epochs,
+MSE on normalised actions, best validation model kept.  CPU profile (--profile cpu, the default):
+the same loss and optimiser on this 2-core machine within a time budget: batch 8 graphs, lr 3e-4
+(more, smaller steps fit the budget), 8-fold dihedral augmentation, stops at --max-minutes.
+
+    python scripts/train.py --data data/lpac/bc --out runs/train_cpu
+Resumes from OUT/last.pt.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from robot_node.lpac import LpacPolicy  # noqa: E402
+from world_sim.config import load_config  # noqa: E402
+
+PROFILES = {
+    "cpu": dict(batch_graphs=8, lr=3e-4, epochs=100, max_minutes=60.0),
+    "paper": dict(batch_graphs=100, lr=1e-4, epochs=100, max_minutes=0.0),
+}
+
+
+@dataclass
+class Args:
+    data: str = "data/lpac/bc"          # comma-separated shard folders
+    out: str = "runs/train_cpu"
+    config: str | None = None
+    profile: str = "cpu"
+    batch_graphs: int = 0               # 0: from the profile
+    lr: float = 0.0
+    weight_decay: float = 1e-3          # paper
+    epochs: int = 0
+    max_minutes: float = -1.0           # <0: from the profile; 0: no limit
+    val_fraction: float = 0.125         # whole environments held out
+    augment: int = 1                    # 8-fold dihedral symmetry
+    threads: int = 2
+    seed: int = 0
+    device: str = "cpu"
+    bf16: int = 0                       # bf16 autocast (CPU AVX512-BF16 or GPU)
+
+
+def parse_args() -> Args:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, default in vars(Args()).items():
+        p.add_argument("--" + name.replace("_", "-"), type=type(default) if default is not None else str,
+                       default=default)
+    a = Args(**vars(p.parse_args()))
+    if a.profile not in PROFILES:
+        raise SystemExit(f"--profile must be one of {list(PROFILES)}, got {a.profile!r}")
+    prof = PROFILES[a.profile]
+    a.batch_graphs = a.batch_graphs or prof["batch_graphs"]
+    a.lr = a.lr or prof["lr"]
+    a.epochs = a.epochs or prof["epochs"]
+    a.max_minutes = prof["max_minutes"] if a.max_minutes < 0 else a.max_minutes
+    return a
+
+
+def load_shards(folders: str):
+    shards = sorted(f for d in folders.split(",") for f in Path(d).glob("shard_*.npz"))
+    if not shards:
+        raise SystemExit(f"no shard_*.npz files under {folders!r}: run scripts/generate_dataset.py first")
+    parts = {k: [] for k in ("inputs", "adjacency", "actions")}
+    env = []
+    for f in shards:
+        with np.load(f) as d:
+            for k in parts:
+                parts[k].append(d[k])
+            env.append(np.full(len(d["actions"]), int(d["env_seed"])))
+    return {k: np.concatenate(v) for k, v in parts.items()} | {"env": np.concatenate(env),
+                                                               "files": [str(f) for f in shards]}
+
+
+def dihedral(x: torch.Tensor, y: torch.Tensor, k: int):
+    """Apply symmetry k of the square's group to images (..., C, H, W) and actions (..., 2).
+
+    Image axes are (row = y, col = x); channels 2-3 and the actions are (x, y) vectors and turn
+    with the image.
+    """
+    vec = torch.stack([x[..., 2, :, :], x[..., 3, :, :]], dim=-1)       # (..., H, W, 2)
+    maps, a = x[..., :2, :, :], y
+    if k & 1:   # mirror x
+        maps, vec, a = maps.flip(-1), vec.flip(-2) * vec.new_tensor([-1.0, 1.0]), a * a.new_tensor([-1.0, 1.0])
+    if k & 2:   # mirror y
+        maps, vec, a = maps.flip(-2), vec.flip(-3) * vec.new_tensor([1.0, -1.0]), a * a.new_tensor([1.0, -1.0])
+    if k & 4:   # swap x and y
+        maps, vec, a = maps.transpose(-1, -2), vec.transpose(-2, -3).flip(-1), a.flip(-1)
+    return torch.cat([maps, vec.movedim(-1, -3)], dim=-3), a
+
+
+def main():
+    args = parse_args()
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = load_config(args.config)
+    data = load_shards(args.data)
+    envs = np.unique(data["env"])
+    rng = np.random.default_rng(args.seed)
+    val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)
+    val = np.isin(data["env"], val_envs)
+    train_idx, val_idx = np.flatnonzero(~val), np.flatnonzero(val)
+
+    policy = LpacPolicy.new(cfg)
+    net = policy.net.to(args.device)
+    acts = data["actions"][train_idx]
+    # Isotropic scale, zero mean: keeps the normalisation invariant under the dihedral group.
+    net.action_mean.zero_()
+    net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    start_epoch, best_val = 0, float("inf")
+    last = out / "last.pt"
+    if last.exists():
+        state = torch.load(last, map_location=args.device, weights_only=False)
+        net.load_state_dict(state["net"])
+        opt.load_state_dict(state["opt"])
+        start_epoch, best_val = state["epoch"] + 1, state["best_val"]
+        print(f"resumed from {last} at epoch {start_epoch}")
+
+    def batch(idx, k=0):
+        x = torch.from_numpy(data["inputs"][idx].astype(np.float32)).to(args.device)
+        y = torch.from_numpy(data["actions"][idx]).to(args.device)
+        a = torch.from_numpy(data["adjacency"][idx].astype(bool)).to(args.device)
+        if k:
+            x, y = dihedral(x, y, k)
+        return x, a, (y - net.action_mean) / net.action_std
+
+    def loss_of(x, a, y):
+        with torch.autocast(device_type=args.device.split(":")[0], dtype=torch.bfloat16, enabled=bool(args.bf16)):
+            pred = net(x, a)
+        return ((pred.float() - y) ** 2).mean()
+
+    @torch.no_grad()
+    def validate():
+        net.eval()
+        total = 0.0
+        for s in range(0, len(val_idx), 16):
+            idx = val_idx[s:s + 16]
+            total += loss_of(*batch(idx)).item() * len(idx)
+        net.train()
+        return total / len(val_idx)
+
+    from tqdm import tqdm
+    log_path = out / "loss.csv"
+    new_log = not log_path.exists() or start_epoch == 0
+    log = open(log_path, "w" if new_log else "a", newline="")
+    writer = csv.writer(log)
+    if new_log:
+        writer.writerow(["epoch", "train_loss", "val_loss", "elapsed_s", "samples_per_s"])
+    t0 = time.time()
+    meta = {"args": asdict(args), "data_files": data["files"], "train_graphs": len(train_idx),
+            "val_graphs": len(val_idx), "val_env_seeds": sorted(int(e) for e in val_envs)}
+    for epoch in range(start_epoch, args.epochs):
+        net.train()
+        order = rng.permutation(train_idx)
+        total, seen, t_ep = 0.0, 0, time.time()
+        bar = tqdm(range(0, len(order), args.batch_graphs), desc=f"epoch {epoch}", leave=False)
+        out_of_time = False
+        for s in bar:
+            idx = np.sort(order[s:s + args.batch_graphs])
+            loss = loss_of(*batch(idx, int(rng.integers(8)) if args.augment else 0))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+            seen += len(idx)
+            bar.set_postfix(loss=f"{total / seen:.4f}")
+            if args.max_minutes and time.time() - t0 > args.max_minutes * 60:
+                out_of_time = True
+                break
+        val_loss = validate()
+        rate = seen * cfg.robots.num_robots / max(time.time() - t_ep, 1e-9)
+        writer.writerow([epoch, total / max(seen, 1), val_loss, round(time.time() - t0, 1), round(rate, 1)])
+        log.flush()
+        print(f"epoch={epoch} train_loss={total / max(seen, 1):.5f} val_loss={val_loss:.5f} robot_samples_per_s={rate:.0f}")
+        if val_loss < best_val:
+            best_val = val_loss
+            LpacPolicy(net.cpu(), cfg).save(out / "best.pt", meta | {"epoch": epoch, "val_loss": val_loss})
+            net.to(args.device)
+        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "epoch": epoch, "best_val": best_val}, last)
+        plot_loss(log_path, out / "loss.png")
+        if out_of_time:
+            print(f"stopped: time budget of {args.max_minutes} min reached")
+            break
+    log.close()
+    print(f"best_val_loss={best_val:.5f} epochs_done={epoch + 1} minutes={(time.time() - t0) / 60:.1f}")
+
+
+def plot_loss(csv_path: Path, png_path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = list(csv.DictReader(open(csv_path)))
+    if not rows:
+        return
+    ep = [int(r["epoch"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(ep, [float(r["train_loss"]) for r in rows], label="train")
+    ax.plot(ep, [float(r["val_loss"]) for r in rows], label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (normalised actions)")
+    ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,235 @@
+"""One typed configuration for the in-process simulator, the training pipeline and the ROS nodes.
+
+Defaults are the paper's (``../shared/reference/paper.tex``); each carries its source.  Load a TOML
+file with :func:`load_config`; an unknown key, a wrong type or an out-of-range value raises
+:class:`ConfigError` naming the key path and the value.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, mistyped or out of range."""
+
+
+def _f(default, source: str, lo=None, hi=None, choices=None, lo_open=False):
+    return field(default=default, metadata=dict(source=source, lo=lo, hi=hi, choices=choices,
+                                                lo_open=lo_open))
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    size_m: float = _f(1024.0, "paper, Environment setup: square side 1024 m", lo=1.0, lo_open=True)
+    resolution_m_per_px: float = _f(1.0, "paper, Environment setup: 1 m per pixel", lo=0.0, lo_open=True)
+
+    @property
+    def size_px(self) -> int:
+        return int(round(self.size_m / self.resolution_m_per_px))
+
+
+@dataclass(frozen=True)
+class FieldsConfig:
+    num_fields: int = _f(4, "paper, Experiments: M = 4 IDFs", lo=1, hi=64)
+    gaussians_per_field: int = _f(8, "choice (paper silent): 4 x 8 = 32, the single-field training count", lo=1)
+    sigma_min_m: float = _f(40.0, "paper, Environment setup: sigma in [40, 60]", lo=0.0, lo_open=True)
+    sigma_max_m: float = _f(60.0, "paper, Environment setup: sigma in [40, 60]", lo=0.0, lo_open=True)
+    truncation_sigmas: float = _f(3.0, "paper, Environment setup: limit of 3 standard deviations", lo=0.0,
+                                  lo_open=True)
+    scale_min: float = _f(0.05, "paper, Environment setup: scale factor in [0.05, 1.00]", lo=0.0)
+    scale_max: float = _f(1.0, "paper, Environment setup: scale factor in [0.05, 1.00]", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class RobotsConfig:
+    num_robots: int = _f(32, "paper, Experiments: 32 robots", lo=1, hi=1024)
+
+
+@dataclass(frozen=True)
+class SensingConfig:
+    sensor_window_px: int = _f(64, "paper, Environment setup: 64 x 64 observation window", lo=2)
+    local_map_px: int = _f(256, "paper, Perception: 256 x 256 local region", lo=2)
+    cnn_map_px: int = _f(32, "paper, Perception: scaled down to 32 x 32", lo=1)
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    comm_radius_m: float = _f(256.0, "paper, Fig. comm_radius: 256 of the studied 192/256/320", lo=0.0,
+                              lo_open=True)
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    max_speed_m_per_s: float = _f(1.0, "paper, Environment setup: maximum speed 1 m/s", lo=0.0, lo_open=True)
+    dt_s: float = _f(0.5, "paper, Fig. ablation caption: time steps of 0.5 s", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    num_steps: int = _f(500, "paper, Fig. ablation caption: 500 time steps", lo=1)
+    seed: int = _f(0, "choice: environment seed", lo=0)
+
+
+@dataclass(frozen=True)
+class DualConfig:
+    formulation: str = _f("fair", "paper, eq. FMCP / CMCP", choices=("fair", "constrained"))
+    period_steps: int = _f(25, "paper, Fig. ablation caption: dual updates every 25 steps", lo=1)
+    # Slack is J_m / J_ref with J_ref = mean_m J_m(t=0), so eta is free of world size and units.
+    step_size_fair: float = _f(0.5, "choice (paper silent): eta for the simplex-projected fair dual", lo=0.0)
+    step_size_constrained: float = _f(1.0, "choice (paper silent): eta for the constrained dual", lo=0.0)
+    constraint_mu: float = _f(0.5, "paper, Constrained Coverage: alpha_m ~ N(mu, 0.1), mu in 0.3..0.9", lo=0.0)
+    constraint_std: float = _f(0.1, "paper, Constrained Coverage: alpha_m ~ N(mu, 0.1)", lo=0.0)
+    objective_field: bool = _f(False, "paper, CMCP: phi_0 is optional (Experiments use phi_0 = 0)")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    cnn_layers: int = _f(3, "paper, Perception: three conv sequences", lo=1)
+    cnn_channels: int = _f(32, "paper, Perception: 32 output channels", lo=1)
+    cnn_kernel_px: int = _f(3, "paper, Perception: 3 x 3 kernel, stride 1, zero padding", lo=1)
+    cnn_feature_dim: int = _f(32, "paper, Perception: 32-dimensional feature vector", lo=1)
+    gnn_layers: int = _f(5, "paper, Communication: 5 graph convolution filters", lo=1)
+    gnn_hops: int = _f(3, "paper, Communication: K = 3 hops", lo=0)
+    gnn_hidden_dim: int = _f(512, "paper, Communication: 512 hidden units", lo=1)
+    mlp_hidden_dim: int = _f(32, "paper, Action: two layers with 32 units", lo=1)
+    mlp_layers: int = _f(2, "paper, Action: two layers", lo=1)
+
+
+@dataclass(frozen=True)
+class Config:
+    world: WorldConfig = field(default_factory=WorldConfig)
+    fields: FieldsConfig = field(default_factory=FieldsConfig)
+    robots: RobotsConfig = field(default_factory=RobotsConfig)
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    dual: DualConfig = field(default_factory=DualConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+    def __post_init__(self):
+        _check_cross(self)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **overrides: Any) -> "Config":
+        """Copy with dotted-path overrides, e.g. ``cfg.replace(**{"robots.num_robots": 8})``."""
+        data = self.to_dict()
+        for path, value in overrides.items():
+            section, _, key = path.partition(".")
+            if section not in data or not key:
+                raise ConfigError(f"unknown config key '{path}'")
+            data[section][key] = value
+        return config_from_dict(data)
+
+
+def _type_ok(expected: type, value: Any) -> bool:
+    if expected is bool:
+        return isinstance(value, bool)
+    if expected is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if expected is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return isinstance(value, expected)
+
+
+def _build_section(cls, data: Mapping[str, Any], prefix: str):
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config section '{prefix}' must be a table, got {data!r}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"unknown config key '{prefix}.{key}' (known: {', '.join(sorted(known))})")
+    kwargs = {}
+    types = {"float": float, "int": int, "bool": bool, "str": str}
+    for name, f in known.items():
+        if name not in data:
+            continue
+        value, path = data[name], f"{prefix}.{name}"
+        expected = types[f.type] if isinstance(f.type, str) else f.type
+        if not _type_ok(expected, value):
+            raise ConfigError(f"config key '{path}' must be {expected.__name__}, got {value!r}")
+        meta = f.metadata
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"config key '{path}' must be one of {meta['choices']}, got {value!r}")
+        lo, hi = meta.get("lo"), meta.get("hi")
+        if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+            op = ">" if meta.get("lo_open") else ">="
+            raise ConfigError(f"config key '{path}' must be {op} {lo}, got {value!r}")
+        if hi is not None and value > hi:
+            raise ConfigError(f"config key '{path}' must be <= {hi}, got {value!r}")
+        kwargs[name] = float(value) if expected is float else value
+    return cls(**kwargs)
+
+
+def _check_cross(cfg: Config) -> None:
+    """Constraints between keys, reported with the key that breaks them."""
+    f, s, w = cfg.fields, cfg.sensing, cfg.world
+    if f.sigma_min_m > f.sigma_max_m:
+        raise ConfigError(f"config key 'fields.sigma_min_m' ({f.sigma_min_m}) exceeds 'fields.sigma_max_m' "
+                          f"({f.sigma_max_m})")
+    if f.scale_min > f.scale_max:
+        raise ConfigError(f"config key 'fields.scale_min' ({f.scale_min}) exceeds 'fields.scale_max' "
+                          f"({f.scale_max})")
+    if abs(w.size_m / w.resolution_m_per_px - w.size_px) > 1e-9:
+        raise ConfigError(f"config key 'world.size_m' ({w.size_m}) is not a whole number of pixels at "
+                          f"'world.resolution_m_per_px' = {w.resolution_m_per_px}")
+    if s.local_map_px % s.cnn_map_px:
+        raise ConfigError(f"config key 'sensing.local_map_px' ({s.local_map_px}) must be a multiple of "
+                          f"'sensing.cnn_map_px' ({s.cnn_map_px}) for area downsampling")
+    if s.sensor_window_px % 2 or s.local_map_px % 2:
+        raise ConfigError(f"config keys 'sensing.sensor_window_px' ({s.sensor_window_px}) and "
+                          f"'sensing.local_map_px' ({s.local_map_px}) must be even (robot-centred windows)")
+
+
+_SECTIONS = {f.name: f.type for f in dataclasses.fields(Config)}
+
+
+def config_from_dict(data: Mapping[str, Any]) -> Config:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config must be a table, got {data!r}")
+    sections = {}
+    for key, value in data.items():
+        if key not in _SECTIONS:
+            raise ConfigError(f"unknown config section '{key}' (known: {', '.join(_SECTIONS)})")
+        cls = globals()[_SECTIONS[key]] if isinstance(_SECTIONS[key], str) else _SECTIONS[key]
+        sections[key] = _build_section(cls, value, key)
+    return Config(**sections)
+
+
+def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Load a TOML config (defaults when ``path`` is None), then apply dotted-path overrides."""
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file '{path}' does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file '{path}' is not valid TOML: {exc}") from exc
+    cfg = config_from_dict(data)
+    return cfg.replace(**overrides) if overrides else cfg
+
+
+def dump_toml(cfg: Config) -> str:
+    """Serialise a config to TOML (tomllib reads it back to an equal Config)."""
+    lines = []
+    for section, values in cfg.to_dict().items():
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            if isinstance(value, bool):
+                text = "true" if value else "false"
+            elif isinstance(value, str):
+                text = f'"{value}"'
+            else:
+                text = repr(value)
+            lines.append(f"{key} = {text}")
+        lines.append("")
+    return "\n".join(lines)

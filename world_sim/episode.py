@@ -1,0 +1,123 @@
+"""In-process episode: world, sensing, a controller and the primal-dual coordinator, no ROS.
+
+This is the reference loop that the ROS stack reproduces in lockstep mode:
+  state 0: robots sense, the world scores J(0) and fixes J_ref = mean_m J_m(0);
+  step t = 0 .. S-1: the controller acts under lambda(t); the world integrates; robots sense;
+  the world scores J(t+1); the dual sees J(t+1) and, every T steps, updates lambda.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from dual_coordinator.dual import DualState, sample_thresholds
+from .config import Config
+from .geometry import cell_intervals, to_pixel_units
+from .sensing import ObservationMaps, position_to_pixel, sense
+from .world import World, comm_adjacency, initial_positions, integrate
+
+
+@dataclass
+class StepRecord:
+    step: int
+    costs: np.ndarray          # (M,) normalised J_m / J_ref
+    lam: np.ndarray            # (M,) field weights lambda(t) that hold from this step on
+    positions_m: np.ndarray    # (N, 2)
+
+    @property
+    def max_cost(self) -> float:
+        return float(self.costs.max())
+
+
+@dataclass
+class EpisodeSetup:
+    """Everything that makes two controllers' runs comparable: same fields, starts and thresholds."""
+    cfg: Config
+    world: World
+    start_m: np.ndarray
+    thresholds: np.ndarray | None = None
+
+    @classmethod
+    def make(cls, cfg: Config, seed: int | None = None, formulation: str | None = None) -> "EpisodeSetup":
+        seed = cfg.episode.seed if seed is None else seed
+        rng = np.random.default_rng(seed)
+        world = World.generate(cfg, int(rng.integers(2**63)))
+        start = initial_positions(cfg, rng)
+        thresholds = None
+        if (formulation or cfg.dual.formulation) == "constrained":
+            n = cfg.fields.num_fields - (1 if cfg.dual.objective_field else 0)
+            thresholds = sample_thresholds(rng, n, cfg.dual.constraint_mu, cfg.dual.constraint_std)
+        return cls(cfg, world, start, thresholds)
+
+
+@dataclass
+class Episode:
+    setup: EpisodeSetup
+    controller: Callable            # f(view, cfg) -> velocities (N, 2); attribute .needs optional
+    formulation: str | None = None
+    records: list = field(default_factory=list)
+
+    def __post_init__(self):
+        cfg = self.cfg = self.setup.cfg
+        self.world = self.setup.world
+        m = self.world.fields.shape[0]
+        self.positions = self.setup.start_m.copy()
+        needs = getattr(self.controller, "needs", {"robot_maps", "team_maps"})
+        pad = cfg.sensing.local_map_px // 2
+        n = len(self.positions)
+        self.robot_maps = [ObservationMaps(m, cfg.world.size_px, pad) for _ in range(n)] \
+            if "robot_maps" in needs else []
+        self.team_maps = ObservationMaps(m, cfg.world.size_px, pad) if "team_maps" in needs else None
+        self.dual = DualState(cfg, m, self.setup.thresholds, self.formulation)
+        self.step_index = 0
+        self._sense()
+        self._score()
+        self.cost_ref = float(self._raw_costs.mean())
+        self.records.append(StepRecord(0, self._raw_costs / self.cost_ref, self.dual.field_weights(),
+                                       self.positions.copy()))
+
+    def _sense(self):
+        cfg = self.cfg
+        pixels = position_to_pixel(self.positions, cfg.world.resolution_m_per_px, cfg.world.size_px)
+        for i, px in enumerate(pixels):
+            obs = sense(self.world.fields, px, cfg.sensing.sensor_window_px)
+            if self.robot_maps:
+                self.robot_maps[i].integrate(obs)
+            if self.team_maps is not None:
+                self.team_maps.integrate(obs)
+
+    def _score(self):
+        res = self.cfg.world.resolution_m_per_px
+        self._intervals = cell_intervals(to_pixel_units(self.positions, res), self.cfg.world.size_px,
+                                         self.cfg.world.size_px)
+        self._raw_costs, self._masses, self._centroids = self.world.geometry.evaluate(self.positions,
+                                                                                     self._intervals)
+
+    def view(self):
+        from robot_node.controllers import SwarmView
+        return SwarmView(self.positions, self.dual.field_weights(),
+                         comm_adjacency(self.positions, self.cfg.comm.comm_radius_m),
+                         self.robot_maps, self.team_maps, self._intervals, self._masses, self._centroids)
+
+    def step(self) -> StepRecord:
+        velocity = self.controller(self.view(), self.cfg)
+        self.positions = integrate(self.positions, velocity, self.cfg)
+        self.step_index += 1
+        self._sense()
+        self._score()
+        costs = self._raw_costs / self.cost_ref
+        self.dual.observe(self.step_index, costs)
+        rec = StepRecord(self.step_index, costs, self.dual.field_weights(), self.positions.copy())
+        self.records.append(rec)
+        return rec
+
+    def run(self, num_steps: int | None = None, on_step: Callable[[StepRecord], None] | None = None):
+        if on_step:
+            on_step(self.records[0])
+        for _ in range(self.cfg.episode.num_steps if num_steps is None else num_steps):
+            rec = self.step()
+            if on_step:
+                on_step(rec)
+        return self.records

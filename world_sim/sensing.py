@@ -1,0 +1,98 @@
+"""Local sensing and the maps a robot accumulates from it.
+
+A robot at pixel (c, r) senses the window of ``w`` x ``w`` pixels with origin (c - w/2, r - w/2),
+every field at once, with zeros outside the world.  It keeps one importance map per field (what it
+has seen so far) and a boundary map that marks the out-of-world pixels it has seen; the boundary
+map is padded by half a local map on every side so that crops near the edge need no special case.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Observation:
+    """One robot's sensor reading: every field on a window, origin in world pixels (may be < 0)."""
+    origin_col_px: int
+    origin_row_px: int
+    values: np.ndarray        # (M, h, w) float32 density, zero outside the world
+    inside_world: np.ndarray  # (h, w) bool
+
+
+def position_to_pixel(position_m: np.ndarray, resolution_m_per_px: float, size_px: int) -> np.ndarray:
+    """Pixel (col, row) that contains each position, clamped to the grid; shape (..., 2) int."""
+    px = np.floor(np.asarray(position_m, dtype=np.float64) / resolution_m_per_px).astype(np.int64)
+    return np.clip(px, 0, size_px - 1)
+
+
+def window_slices(origin: int, size: int, limit: int):
+    """(world slice, window slice) of a 1-D window [origin, origin + size) clipped to [0, limit)."""
+    lo, hi = max(origin, 0), min(origin + size, limit)
+    if hi <= lo:
+        return slice(0, 0), slice(0, 0)
+    return slice(lo, hi), slice(lo - origin, hi - origin)
+
+
+def sense(fields: np.ndarray, pixel: np.ndarray, window_px: int) -> Observation:
+    """Read every field on the robot-centred window; zeros outside the world."""
+    m, rows, cols = fields.shape
+    oc, orow = int(pixel[0]) - window_px // 2, int(pixel[1]) - window_px // 2
+    values = np.zeros((m, window_px, window_px), np.float32)
+    inside = np.zeros((window_px, window_px), bool)
+    wr, lr = window_slices(orow, window_px, rows)
+    wc, lc = window_slices(oc, window_px, cols)
+    values[:, lr, lc] = fields[:, wr, wc]
+    inside[lr, lc] = True
+    return Observation(oc, orow, values, inside)
+
+
+class ObservationMaps:
+    """What one robot (or, for the centralized baselines, the whole team) has seen so far."""
+
+    def __init__(self, num_fields: int, size_px: int, pad_px: int):
+        self.size_px, self.pad_px = size_px, pad_px
+        self.importance = np.zeros((num_fields, size_px, size_px), np.float32)
+        self.seen = np.zeros((size_px, size_px), bool)
+        self.boundary = np.zeros((size_px + 2 * pad_px,) * 2, np.uint8)
+
+    def integrate(self, obs: Observation) -> None:
+        m, h, w = obs.values.shape
+        if m != self.importance.shape[0] or obs.inside_world.shape != (h, w):
+            raise ValueError(f"observation values have shape {obs.values.shape} and inside_world "
+                             f"{obs.inside_world.shape}; expected ({self.importance.shape[0]}, h, w) and (h, w)")
+        if not np.isfinite(obs.values).all():
+            raise ValueError("observation values contain NaN or Inf")
+        wr, lr = window_slices(obs.origin_row_px, h, self.size_px)
+        wc, lc = window_slices(obs.origin_col_px, w, self.size_px)
+        self.importance[:, wr, wc] = obs.values[:, lr, lc]
+        self.seen[wr, wc] = True
+        # Out-of-world pixels of the window, in padded coordinates (clipped to the padding).
+        pr, plr = window_slices(obs.origin_row_px + self.pad_px, h, self.boundary.shape[0])
+        pc, plc = window_slices(obs.origin_col_px + self.pad_px, w, self.boundary.shape[1])
+        outside = ~obs.inside_world[plr, plc]
+        self.boundary[pr, pc] |= outside.astype(np.uint8)
+
+    def weighted(self, weights: np.ndarray, rows=slice(None), cols=slice(None)) -> np.ndarray:
+        """sum_m weights[m] * importance[m] on a sub-grid (float32: maps hold float32 anyway)."""
+        w = np.asarray(weights, np.float32)
+        if w.shape != (self.importance.shape[0],):
+            raise ValueError(f"field weights must have shape ({self.importance.shape[0]},), got {w.shape}")
+        out = self.importance[0, rows, cols] * w[0]
+        for m in range(1, len(w)):
+            out += self.importance[m, rows, cols] * w[m]    # strided sub-grids: no reshape copy
+        return out
+
+    def crop(self, weights: np.ndarray, pixel: np.ndarray, size_px: int):
+        """Robot-centred (size x size) crops of the weighted importance and of the boundary map."""
+        oc, orow = int(pixel[0]) - size_px // 2, int(pixel[1]) - size_px // 2
+        imp = np.zeros((size_px, size_px), np.float32)
+        wr, lr = window_slices(orow, size_px, self.size_px)
+        wc, lc = window_slices(oc, size_px, self.size_px)
+        imp[lr, lc] = self.weighted(weights, wr, wc)
+        br, blr = window_slices(orow + self.pad_px, size_px, self.boundary.shape[0])
+        bc, blc = window_slices(oc + self.pad_px, size_px, self.boundary.shape[1])
+        bnd = np.zeros((size_px, size_px), np.float32)
+        bnd[blr, blc] = self.boundary[br, bc]
+        return imp, bnd
