@@ -129,10 +129,9 @@ class CheckpointError(RuntimeError):
 
 def _model_keys(cfg: Config) -> dict:
     """The settings a checkpoint must share with the run that loads it."""
-    return {"model": dataclasses.asdict(cfg.model),
-            "sensing": dataclasses.asdict(cfg.sensing),
-            "comm.comm_radius_m": cfg.comm.comm_radius_m,
-            "world.size_m": cfg.world.size_m}
+    keys = {f"model.{k}": v for k, v in dataclasses.asdict(cfg.model).items()}
+    keys |= {f"sensing.{k}": v for k, v in dataclasses.asdict(cfg.sensing).items()}
+    return keys | {"comm.comm_radius_m": cfg.comm.comm_radius_m, "world.size_m": cfg.world.size_m}
 
 
 class LpacPolicy:

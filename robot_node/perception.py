@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from world_sim.config import Config
 from world_sim.sensing import ObservationMaps, position_to_pixel
@@ -59,3 +60,20 @@ def swarm_inputs(robot_maps: list[ObservationMaps], positions_m: np.ndarray, adj
     """(N, 4, px, px): every robot's input, each built from that robot's information alone."""
     return np.stack([perception_input(robot_maps[i], positions_m[i], positions_m[adjacency[i]], field_weights, cfg)
                      for i in range(len(positions_m))])
+
+
+def dihedral(x: torch.Tensor, y: torch.Tensor, k: int):
+    """Apply symmetry k of the square's group to images (..., C, H, W) and actions (..., 2).
+
+    Image axes are (row = y, col = x); channels 2-3 and the actions are (x, y) vectors and turn
+    with the image.
+    """
+    vec = torch.stack([x[..., 2, :, :], x[..., 3, :, :]], dim=-1)       # (..., H, W, 2)
+    maps, a = x[..., :2, :, :], y
+    if k & 1:   # mirror x
+        maps, vec, a = maps.flip(-1), vec.flip(-2) * vec.new_tensor([-1.0, 1.0]), a * a.new_tensor([-1.0, 1.0])
+    if k & 2:   # mirror y
+        maps, vec, a = maps.flip(-2), vec.flip(-3) * vec.new_tensor([1.0, -1.0]), a * a.new_tensor([1.0, -1.0])
+    if k & 4:   # swap x and y
+        maps, vec, a = maps.transpose(-1, -2), vec.transpose(-2, -3).flip(-1), a.flip(-1)
+    return torch.cat([maps, vec.movedim(-1, -3)], dim=-3), a

@@ -23,6 +23,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.lpac import LpacPolicy  # noqa: E402
+from robot_node.perception import dihedral  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 
 PROFILES = {
@@ -79,23 +80,6 @@ def load_shards(folders: str):
             env.append(np.full(len(d["actions"]), int(d["env_seed"])))
     return {k: np.concatenate(v) for k, v in parts.items()} | {"env": np.concatenate(env),
                                                                "files": [str(f) for f in shards]}
-
-
-def dihedral(x: torch.Tensor, y: torch.Tensor, k: int):
-    """Apply symmetry k of the square's group to images (..., C, H, W) and actions (..., 2).
-
-    Image axes are (row = y, col = x); channels 2-3 and the actions are (x, y) vectors and turn
-    with the image.
-    """
-    vec = torch.stack([x[..., 2, :, :], x[..., 3, :, :]], dim=-1)       # (..., H, W, 2)
-    maps, a = x[..., :2, :, :], y
-    if k & 1:   # mirror x
-        maps, vec, a = maps.flip(-1), vec.flip(-2) * vec.new_tensor([-1.0, 1.0]), a * a.new_tensor([-1.0, 1.0])
-    if k & 2:   # mirror y
-        maps, vec, a = maps.flip(-2), vec.flip(-3) * vec.new_tensor([1.0, -1.0]), a * a.new_tensor([1.0, -1.0])
-    if k & 4:   # swap x and y
-        maps, vec, a = maps.transpose(-1, -2), vec.transpose(-2, -3).flip(-1), a.flip(-1)
-    return torch.cat([maps, vec.movedim(-1, -3)], dim=-3), a
 
 
 def main():

@@ -1,0 +1,34 @@
+"""Controllers by name, for the in-process runner, the evaluator and the robot node."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from world_sim.config import Config
+from .controllers import CONTROLLERS, CvtController, SwarmView
+from .perception import swarm_inputs
+
+CONTROLLER_NAMES = CONTROLLERS + ("lpac",)
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "lpac_cpu.pt"
+
+
+class LpacController:
+    """LPAC on phi_lambda: each robot's own perception, the GNN on the communication graph."""
+    needs = {"robot_maps"}
+
+    def __init__(self, cfg: Config, model_path: str | Path | None = None):
+        from .lpac import LpacPolicy
+        self.policy = LpacPolicy.load(model_path or DEFAULT_MODEL, cfg)
+
+    def __call__(self, view: SwarmView, cfg: Config) -> np.ndarray:
+        inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
+        return self.policy.act_batched(inputs, view.adjacency)
+
+
+def make_controller(name: str, cfg: Config, model_path: str | Path | None = None):
+    if name == "lpac":
+        return LpacController(cfg, model_path)
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLER_NAMES)})")
+    return CvtController(name)

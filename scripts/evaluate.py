@@ -1,0 +1,221 @@
+"""Evaluate controllers over many environments, in-process, for fair or constrained coverage.
+
+Every controller gets the same fields, initial positions and thresholds in environment e
+(seed = --seed + e).  Environments run in parallel across cores; each (env, controller, mu)
+result is written to OUT/results/ as soon as it finishes, so a rerun resumes where it stopped.
+
+Fair: the final max cost normalised by the clairvoyant's in the same environment (mean +- std;
+the paper's "+81% / +246% / +250% / +258%"), how often each non-clairvoyant controller is best
+(the paper's Table I columns) and the mean final max cost.  Constrained: the share of infeasible
+fields (J_m > alpha_m at the end) and of infeasible problems (any field), per mu.
+
+    python scripts/evaluate.py --envs 20 --robots 32 --fields 4 \\
+        --controllers clairvoyant,ccvt,dcvt,sfcc --formulation fair --seed 0 --out runs/eval_fair
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worker process
+
+import argparse
+import json
+import sys
+import time
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--envs", type=int, default=20)
+    ap.add_argument("--robots", type=int, default=32)
+    ap.add_argument("--fields", type=int, default=4)
+    ap.add_argument("--controllers", default="clairvoyant,ccvt,dcvt,sfcc")
+    ap.add_argument("--formulation", default="fair", choices=("fair", "constrained"))
+    ap.add_argument("--mu", default="0.3,0.4,0.5,0.6,0.7,0.8,0.9",
+                    help="constrained: comma-separated constraint levels, alpha_m ~ N(mu, 0.1)")
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--model", default=None, help="LPAC checkpoint (default: the shipped model)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default="runs/eval")
+    return ap
+
+
+def job_path(out: Path, env: int, controller: str, mu) -> Path:
+    tag = "" if mu is None else f"_mu{mu:.2f}"
+    return out / "results" / f"env{env:04d}_{controller}{tag}.npz"
+
+
+def run_job(job) -> str:
+    args, env, controller, mu = job
+    path = job_path(Path(args.out), env, controller, mu)
+    if path.exists():
+        return "skipped"
+    import torch
+    torch.set_num_threads(1)
+    from robot_node.registry import make_controller
+    from world_sim.config import load_config
+    from world_sim.episode import Episode, EpisodeSetup
+    over = {"robots.num_robots": args.robots, "fields.num_fields": args.fields, "episode.num_steps": args.steps,
+            "dual.formulation": args.formulation}
+    if mu is not None:
+        over["dual.constraint_mu"] = mu
+    cfg = load_config(args.config, over)
+    setup = EpisodeSetup.make(cfg, seed=args.seed + env)
+    t = time.perf_counter()
+    records = Episode(setup, make_controller(controller, cfg, args.model)).run()
+    elapsed = time.perf_counter() - t
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, costs=np.stack([r.costs for r in records]), lam=np.stack([r.lam for r in records]),
+             thresholds=np.array([]) if setup.thresholds is None else setup.thresholds,
+             seconds=elapsed, steps=len(records) - 1)
+    os.replace(tmp, path)
+    return "written"
+
+
+def load(out: Path, envs, controllers, mu):
+    res = {}
+    for c in controllers:
+        res[c] = [dict(np.load(job_path(out, e, c, mu))) for e in envs]
+    return res
+
+
+def fair_table(res, controllers):
+    final = {c: np.array([r["costs"][-1].max() for r in res[c]]) for c in controllers}
+    rivals = [c for c in controllers if c != "clairvoyant"]
+    best = np.argmin(np.stack([final[c] for c in rivals]), axis=0) if rivals else np.array([])
+    rows = []
+    for c in controllers:
+        row = {"controller": c, "final_max_cost_mean": final[c].mean(), "final_max_cost_std": final[c].std()}
+        if "clairvoyant" in controllers:
+            ratio = final[c] / final["clairvoyant"]
+            row |= {"ratio_to_clairvoyant_mean": ratio.mean(), "ratio_to_clairvoyant_std": ratio.std()}
+        if c in rivals:
+            row["best_envs"] = int((best == rivals.index(c)).sum())
+        rows.append(row)
+    return rows, final
+
+
+def constrained_rows(res, controllers, mu):
+    rows = []
+    for c in controllers:
+        infeasible = np.stack([r["costs"][-1] > r["thresholds"] for r in res[c]])     # (envs, M)
+        rows.append({"controller": c, "mu": mu, "infeasible_fields_pct": 100 * infeasible.mean(),
+                     "infeasible_problems_pct": 100 * infeasible.any(axis=1).mean()})
+    return rows
+
+
+def write_table(rows, path_md: Path, path_csv: Path):
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    fmt = lambda v: f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
+    path_md.write_text("\n".join(lines) + "\n")
+    with open(path_csv, "w") as f:
+        f.write(",".join(keys) + "\n")
+        for r in rows:
+            f.write(",".join(fmt(r.get(k, "")) for k in keys) + "\n")
+    return "\n".join(lines)
+
+
+def plot_curves(res, controllers, dt_s, out: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    header, cols = ["time_s"], []
+    for c in controllers:
+        curves = np.stack([r["costs"].max(axis=1) for r in res[c]])                 # (envs, S+1)
+        mean, std = curves.mean(0), curves.std(0)
+        t = np.arange(curves.shape[1]) * dt_s
+        ax.plot(t, mean, label=c)
+        ax.fill_between(t, mean - std, mean + std, alpha=0.2)
+        header += [c, f"{c}_std"]
+        cols += [mean, std]
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("max normalised coverage cost")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "cost_curves.png", dpi=120)
+    plt.close(fig)
+    np.savetxt(out / "cost_curves.csv", np.column_stack([t] + cols), delimiter=",", header=",".join(header),
+               comments="", fmt="%.6g")
+
+
+def plot_constrained(rows, controllers, out: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for c in controllers:
+        rs = [r for r in rows if r["controller"] == c]
+        mus = [r["mu"] for r in rs]
+        ax.plot(mus, [r["infeasible_fields_pct"] for r in rs], "o-", label=f"{c} (fields)")
+        ax.plot(mus, [r["infeasible_problems_pct"] for r in rs], "s--", label=f"{c} (problems)")
+    ax.set_xlabel("constraint level mu")
+    ax.set_ylabel("infeasible [%]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "infeasibility.png", dpi=120)
+    plt.close(fig)
+
+
+def main():
+    from tqdm import tqdm
+    args = build_parser().parse_args()
+    controllers = [c for c in args.controllers.split(",") if c]
+    unknown = [c for c in controllers if c not in CONTROLLER_NAMES]
+    if unknown:
+        raise SystemExit(f"--controllers: unknown {unknown} (known: {', '.join(CONTROLLER_NAMES)})")
+    mus = [float(m) for m in args.mu.split(",")] if args.formulation == "constrained" else [None]
+    out = Path(args.out)
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    (out / "args.json").write_text(json.dumps(vars(args), indent=2))
+    envs = list(range(args.envs))
+    # Slowest controllers first keeps both cores busy to the end.
+    order = {"dcvt": 0, "lpac": 1, "sfcc": 2, "ccvt": 3, "clairvoyant": 4}
+    jobs = [(args, e, c, mu) for mu in mus for e in envs for c in sorted(controllers, key=lambda c: order.get(c, 0))]
+    t0 = time.time()
+    with get_context("spawn").Pool(args.workers) as pool:
+        status = [s for s in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs), desc="episodes")]
+    wall = time.time() - t0
+    ran = status.count("written")
+    dt_s = 0.5
+    if args.formulation == "fair":
+        res = load(out, envs, controllers, None)
+        rows, final = fair_table(res, controllers)
+        table = write_table(rows, out / "table.md", out / "table.csv")
+        plot_curves(res, controllers, dt_s, out)
+        print(table)
+        head = {f"{c}_ratio": f"{r['ratio_to_clairvoyant_mean']:.3f}" for c, r in zip(controllers, rows)
+                if "ratio_to_clairvoyant_mean" in r}
+        if "lpac" in controllers and "ccvt" in controllers:
+            rel = final["lpac"] / final["ccvt"]
+            head |= {"lpac_over_ccvt": f"{rel.mean():.3f}", "lpac_beats_ccvt_pct": f"{100 * (rel < 1).mean():.1f}"}
+    else:
+        rows = [r for mu in mus for r in constrained_rows(load(out, envs, controllers, mu), controllers, mu)]
+        table = write_table(rows, out / "table.md", out / "table.csv")
+        plot_constrained(rows, controllers, out)
+        print(table)
+        head = {f"{c}_infeasible_fields_pct": f"{np.mean([r['infeasible_fields_pct'] for r in rows if r['controller'] == c]):.1f}"
+                for c in controllers}
+    secs = [float(np.load(job_path(out, e, c, mu))["seconds"]) for mu in mus for e in envs for c in controllers]
+    print(f"wall {wall:.0f} s for {ran} new episodes ({len(jobs) - ran} resumed); "
+          f"mean episode {np.mean(secs):.1f} s on one core")
+    print(" ".join([f"envs={args.envs}", f"formulation={args.formulation}"] + [f"{k}={v}" for k, v in head.items()]
+                   + [f"wall_s={wall:.0f}"]))
+
+
+if __name__ == "__main__":
+    main()

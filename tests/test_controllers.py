@@ -1,0 +1,135 @@
+"""Controllers read only what the paper grants them; the in-process runner is deterministic."""
+import numpy as np
+import pytest
+
+from robot_node.controllers import (CvtController, SwarmView, centralized_goals, clairvoyant_goals,
+                                    decentralized_goal, sfcc_weights)
+from world_sim.config import Config
+from world_sim.episode import Episode, EpisodeSetup
+from world_sim.geometry import CoverageGeometry
+from world_sim.sensing import ObservationMaps, position_to_pixel, sense
+from world_sim.world import World, comm_adjacency
+
+
+def small_cfg(**over):
+    base = {"world.size_m": 256.0, "robots.num_robots": 8, "fields.num_fields": 3,
+            "fields.gaussians_per_field": 3, "sensing.local_map_px": 128, "sensing.cnn_map_px": 16,
+            "comm.comm_radius_m": 96.0, "episode.num_steps": 30, "dual.period_steps": 10}
+    return Config().replace(**(base | over))
+
+
+def observed_maps(cfg, world, positions, pad=64):
+    maps = ObservationMaps(world.fields.shape[0], cfg.world.size_px, pad)
+    for px in position_to_pixel(positions, cfg.world.resolution_m_per_px, cfg.world.size_px):
+        maps.integrate(sense(world.fields, px, cfg.sensing.sensor_window_px))
+    return maps
+
+
+def make_view(cfg, world, positions, lam, team=None, robot_maps=None):
+    cost, mass, cen = world.score(positions)
+    from world_sim.geometry import cell_intervals, to_pixel_units
+    iv = cell_intervals(to_pixel_units(positions, cfg.world.resolution_m_per_px), cfg.world.size_px, cfg.world.size_px)
+    return SwarmView(positions, lam, comm_adjacency(positions, cfg.comm.comm_radius_m), robot_maps or [],
+                     team, iv, mass, cen)
+
+
+def test_clairvoyant_is_the_centroid_on_the_true_weighted_field():
+    cfg = small_cfg()
+    world = World.generate(cfg, 1)
+    p = np.random.default_rng(0).uniform(0, 256, (8, 2))
+    lam = np.array([0.2, 0.5, 0.3])
+    goals = clairvoyant_goals(make_view(cfg, world, p, lam))
+    direct = CoverageGeometry(np.tensordot(lam, world.fields, axes=1), 1.0).evaluate(p)[2][0]
+    has = CoverageGeometry(np.tensordot(lam, world.fields, axes=1), 1.0).evaluate(p)[1][0] > 0
+    np.testing.assert_allclose(goals[has], direct[has], rtol=1e-9)
+
+
+def test_centralized_cvt_ignores_what_nobody_has_seen():
+    cfg = small_cfg()
+    world = World.generate(cfg, 2)
+    p = np.random.default_rng(1).uniform(0, 256, (8, 2))
+    lam = np.full(3, 1 / 3)
+    team = observed_maps(cfg, world, p)
+    before = centralized_goals(make_view(cfg, world, p, lam, team), cfg)
+    altered = World(cfg, world.fields + 5.0 * (~team.seen)[None])     # change only unseen pixels
+    after = centralized_goals(make_view(cfg, altered, p, lam, team), cfg)
+    np.testing.assert_array_equal(before, after)
+    # The clairvoyant does see the change.
+    assert not np.allclose(clairvoyant_goals(make_view(cfg, world, p, lam)),
+                           clairvoyant_goals(make_view(cfg, altered, p, lam)))
+
+
+def test_decentralized_cvt_ignores_out_of_range_robots_and_others_maps():
+    cfg = small_cfg()
+    world = World.generate(cfg, 3)
+    p = np.array([[60.0, 60.0], [100.0, 70.0], [200.0, 200.0]])     # robot 2 is out of robot 0's range
+    lam = np.full(3, 1 / 3)
+    own = observed_maps(cfg, world, p[:1])
+    adj = comm_adjacency(p, cfg.comm.comm_radius_m)
+    assert adj[0, 1] and not adj[0, 2]
+    goal = decentralized_goal(own, p[0], p[adj[0]], lam, cfg)
+    p_moved = p.copy()
+    p_moved[2] = [240.0, 150.0]
+    adj2 = comm_adjacency(p_moved, cfg.comm.comm_radius_m)
+    np.testing.assert_array_equal(goal, decentralized_goal(own, p_moved[0], p_moved[adj2[0]], lam, cfg))
+    # Moving an in-range neighbour changes the cell, hence the goal.
+    p_moved[1] = [70.0, 64.0]
+    assert not np.allclose(goal, decentralized_goal(own, p_moved[0], p_moved[adj[0]], lam, cfg))
+    # Another robot's observations do not enter robot 0's decision.
+    assert goal.shape == (2,) and np.isfinite(goal).all()
+
+
+def test_decentralized_goal_inside_the_local_window_and_own_cell():
+    cfg = small_cfg()
+    world = World.generate(cfg, 4)
+    p = np.array([[128.0, 128.0], [150.0, 128.0]])
+    own = observed_maps(cfg, world, np.array([[128.0, 128.0], [100.0, 100.0], [140.0, 140.0]]))
+    goal = decentralized_goal(own, p[0], p[1:], np.full(3, 1 / 3), cfg)
+    half = cfg.sensing.local_map_px / 2
+    assert np.all(np.abs(goal - p[0]) <= half + 1)
+    assert np.linalg.norm(goal - p[0]) <= np.linalg.norm(goal - p[1]) + 1e-9   # in its own cell
+
+
+def test_sfcc_weights_are_a_softmax_of_scaled_costs():
+    w = sfcc_weights(np.array([1.0, 1.0, 1.0]))
+    np.testing.assert_allclose(w, 1 / 3)
+    w = sfcc_weights(np.array([1.0, 2.0, 4.0]), beta=10.0)
+    assert w.sum() == pytest.approx(1.0) and w[2] > w[1] > w[0]
+    np.testing.assert_allclose(sfcc_weights(np.array([2.0, 4.0, 8.0])), w)      # unit-free
+
+
+@pytest.mark.parametrize("name", ["clairvoyant", "ccvt", "dcvt", "sfcc"])
+def test_runner_is_deterministic(name):
+    cfg = small_cfg()
+    runs = []
+    for _ in range(2):
+        ep = Episode(EpisodeSetup.make(cfg, seed=11), CvtController(name))
+        runs.append(ep.run())
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a.positions_m, b.positions_m)
+        np.testing.assert_array_equal(a.costs, b.costs)
+        np.testing.assert_array_equal(a.lam, b.lam)
+    assert len(runs[0]) == cfg.episode.num_steps + 1
+
+
+def test_runner_costs_fall_and_dual_updates_on_schedule():
+    cfg = small_cfg(**{"episode.num_steps": 40})
+    recs = Episode(EpisodeSetup.make(cfg, seed=5), CvtController("clairvoyant")).run()
+    assert recs[0].costs.mean() == pytest.approx(1.0)           # normalised by J_ref = mean J(0)
+    assert recs[-1].max_cost < recs[0].max_cost
+    lam = np.stack([r.lam for r in recs])
+    changed = np.flatnonzero(np.any(lam[1:] != lam[:-1], axis=1)) + 1
+    assert set(changed) <= {10, 20, 30, 40} and len(changed) >= 3
+    np.testing.assert_allclose(lam.sum(axis=1), 1.0)
+    # Every controller starts from the same fields and positions.
+    a, b = EpisodeSetup.make(cfg, seed=5), EpisodeSetup.make(cfg, seed=5)
+    np.testing.assert_array_equal(a.start_m, b.start_m)
+    np.testing.assert_array_equal(a.world.fields, b.world.fields)
+
+
+def test_constrained_setup_samples_thresholds():
+    cfg = small_cfg(**{"dual.formulation": "constrained", "dual.constraint_mu": 0.6})
+    setup = EpisodeSetup.make(cfg, seed=2)
+    assert setup.thresholds.shape == (3,)
+    recs = Episode(setup, CvtController("ccvt")).run(12)
+    assert (recs[-1].lam >= 0).all()

@@ -1,0 +1,135 @@
+"""LPAC model: per-robot staged inference equals the batched network; checkpoints; inputs."""
+import numpy as np
+import pytest
+import torch
+
+from robot_node.lpac import CheckpointError, LpacNet, LpacPolicy, shift_operator, staged_forward
+from robot_node.perception import area_downsample, dihedral, neighbour_channels, perception_input
+from robot_node.registry import DEFAULT_MODEL
+from world_sim.config import Config
+from world_sim.sensing import ObservationMaps, sense
+
+
+def random_graph(rng, n, p=0.3):
+    a = rng.random((n, n)) < p
+    a = np.triu(a, 1)
+    a = a | a.T
+    a[0, :] = a[:, 0] = False          # one isolated robot
+    return a
+
+
+@pytest.mark.parametrize("n", [1, 2, 9])
+def test_staged_equals_batched(n):
+    torch.manual_seed(0)
+    cfg = Config()
+    net = LpacNet(cfg.model, cfg.sensing.cnn_map_px).eval()
+    rng = np.random.default_rng(n)
+    x = torch.from_numpy(rng.normal(size=(n, 4, 32, 32)).astype(np.float32))
+    adj = random_graph(rng, n)
+    with torch.no_grad():
+        batched = net(x[None], torch.from_numpy(adj)[None])[0]
+        staged = staged_forward(net, x, adj)
+    torch.testing.assert_close(staged, batched, atol=1e-5, rtol=1e-5)
+
+
+def test_batched_graphs_are_independent():
+    torch.manual_seed(1)
+    cfg = Config()
+    net = LpacNet(cfg.model, 32).eval()
+    rng = np.random.default_rng(3)
+    x = torch.randn(3, 6, 4, 32, 32)
+    adj = torch.from_numpy(np.stack([random_graph(rng, 6) for _ in range(3)]))
+    with torch.no_grad():
+        together = net(x, adj)
+        alone = torch.cat([net(x[b:b + 1], adj[b:b + 1]) for b in range(3)])
+    torch.testing.assert_close(together, alone, atol=1e-5, rtol=1e-5)
+
+
+def test_shift_operator_is_symmetric_normalised_adjacency():
+    a = torch.tensor([[0, 1, 1], [1, 0, 0], [1, 0, 0]], dtype=torch.bool)
+    s = shift_operator(a)
+    expected = torch.tensor([[0, 1 / np.sqrt(2), 1 / np.sqrt(2)], [1 / np.sqrt(2), 0, 0], [1 / np.sqrt(2), 0, 0]])
+    torch.testing.assert_close(s, expected.float())
+    assert shift_operator(torch.zeros(2, 2, dtype=torch.bool)).abs().sum() == 0
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    cfg = Config()
+    policy = LpacPolicy.new(cfg)
+    policy.net.action_std.fill_(0.7)
+    path = tmp_path / "m.pt"
+    policy.save(path, {"note": "test"})
+    loaded = LpacPolicy.load(path, cfg)
+    assert loaded.meta == {"note": "test"} and float(loaded.net.action_std[0]) == pytest.approx(0.7)
+    rng = np.random.default_rng(0)
+    x, adj = rng.normal(size=(5, 4, 32, 32)).astype(np.float32), random_graph(rng, 5)
+    np.testing.assert_allclose(loaded.act_batched(x, adj), policy.act_batched(x, adj), atol=1e-6)
+    np.testing.assert_allclose(loaded.act_staged(x, adj), loaded.act_batched(x, adj), atol=1e-5)
+    with pytest.raises(CheckpointError, match="model.gnn_hidden_dim: checkpoint 512 vs config 64"):
+        LpacPolicy.load(path, cfg.replace(**{"model.gnn_hidden_dim": 64}))
+    with pytest.raises(CheckpointError, match="comm.comm_radius_m"):
+        LpacPolicy.load(path, cfg.replace(**{"comm.comm_radius_m": 192.0}))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        LpacPolicy.load(tmp_path / "none.pt", cfg)
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="unreadable or corrupt"):
+        LpacPolicy.load(tmp_path / "bad.pt", cfg)
+
+
+def test_velocities_respect_max_speed():
+    policy = LpacPolicy.new(Config())
+    policy.net.action_std.fill_(100.0)
+    v = policy.act_batched(np.random.default_rng(0).normal(size=(4, 4, 32, 32)), np.ones((4, 4), bool) ^ np.eye(4, dtype=bool))
+    assert (np.linalg.norm(v, axis=1) <= 1.0 + 1e-9).all()
+
+
+def test_perception_channels():
+    cfg = Config().replace(**{"world.size_m": 512.0})
+    fields = np.random.default_rng(0).random((2, 512, 512)) / 512 ** 2
+    maps = ObservationMaps(2, 512, cfg.sensing.local_map_px // 2)
+    maps.integrate(sense(fields, np.array([10, 300]), 64))
+    pos = np.array([10.5, 300.5])
+    img = perception_input(maps, pos, np.array([[60.5, 300.5], [10.5, 100.0]]), np.array([2.0, 2.0]), cfg)
+    assert img.shape == (4, 32, 32) and img.dtype == np.float32
+    # Channel 0: lambda-normalised importance, area-averaged, in units of the uniform density.
+    crop, _ = maps.crop(np.array([0.5, 0.5]), np.array([10, 300]), 256)
+    np.testing.assert_allclose(img[0], area_downsample(crop, 32) * 512 ** 2, rtol=1e-5)
+    # Channel 1: the robot at x = 10 m has seen 22 columns of outside world.
+    assert img[1].max() > 0 and img[1][:, 20:].max() == 0
+    # Channels 2-3: neighbour 50 m to the east, scaled by r_c = 256, at its pixel.
+    assert img[2].sum() == pytest.approx(50 / 256 + 0.0) and img[3].sum() == pytest.approx(-200.5 / 256)
+    ch = neighbour_channels(np.array([[50.0, 0.0]]), 256.0, 32)
+    r, c = np.argwhere(ch[0] != 0)[0]
+    assert (r, c) == (16, int((50 / 256 + 1) * 16))
+
+
+def test_dihedral_augmentation_turns_maps_vectors_and_actions_together():
+    offset, action = np.array([[40.0, -90.0]]), torch.tensor([[0.3, -0.8]])
+    x = torch.zeros(4, 32, 32)
+    x[0, 2, 25] = 1.0                                              # a blob east-ish, north row 2
+    x[2:] = torch.from_numpy(neighbour_channels(offset, 256.0, 32))
+    for k in range(8):
+        xk, ak = dihedral(x, action, k)
+        m = np.eye(2)
+        if k & 1:
+            m = np.diag([-1.0, 1.0]) @ m
+        if k & 2:
+            m = np.diag([1.0, -1.0]) @ m
+        if k & 4:
+            m = np.array([[0.0, 1.0], [1.0, 0.0]]) @ m
+        np.testing.assert_allclose(ak.numpy(), action.numpy() @ m.T, atol=1e-6)
+        expect = neighbour_channels(offset @ m.T, 256.0, 32)
+        # Same vector values, at the transformed pixel (up to the half-pixel grid offset).
+        np.testing.assert_allclose(np.sort(xk[2:].numpy().reshape(2, -1).sum(1)), np.sort(expect.reshape(2, -1).sum(1)),
+                                   atol=1e-6)
+        assert np.abs(np.argwhere(xk[2].numpy() != 0) - np.argwhere(expect[0] != 0)).max() <= 1
+    # Mirroring twice is the identity.
+    x2, a2 = dihedral(*dihedral(x, action, 3), 3)
+    torch.testing.assert_close(x2, x)
+    torch.testing.assert_close(a2, action)
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="shipped model not trained yet")
+def test_shipped_model_loads():
+    policy = LpacPolicy.load(DEFAULT_MODEL, Config())
+    assert "val_loss" in policy.meta
