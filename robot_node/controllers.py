@@ -56,10 +56,34 @@ def _prefix(workspace: dict | None, key: str, maps: np.ndarray) -> PrefixMoments
     return new
 
 
+def _team_prefix(workspace: dict | None, key: str, maps: ObservationMaps, weights: np.ndarray | None):
+    """Prefix sums of the team's maps (weighted, or per field when weights is None).
+
+    With a workspace, only rows that changed since the last call are recomputed (a full refill
+    when the weights change): robots see a thin new strip of the world per step.
+    """
+    def values(rows=slice(None)):
+        if weights is None:
+            return maps.importance[:, rows]
+        return maps.weighted(weights, rows)[None]
+
+    cache = workspace.get(key) if workspace is not None else None
+    if cache is None or cache["maps"] is not maps or (weights is not None and not np.array_equal(cache["w"], weights)):
+        cache = {"prefix": _prefix(workspace, key + "_table", values()), "maps": maps,
+                 "w": None if weights is None else np.array(weights, copy=True)}
+    else:
+        rows = np.flatnonzero(maps.row_version > cache["version"])
+        cache["prefix"].update_rows(rows, values(rows))
+    cache["version"] = maps.version
+    if workspace is not None:
+        workspace[key] = cache
+    return cache["prefix"]
+
+
 def centralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
     """Centroids of the global Voronoi cells on the team's observed phi_lambda."""
     res = cfg.world.resolution_m_per_px
-    prefix = _prefix(workspace, "team_weighted", view.team_maps.weighted(view.field_weights))
+    prefix = _team_prefix(workspace, "team_weighted", view.team_maps, view.field_weights)
     cm = cell_moments(prefix, to_pixel_units(view.positions_m, res), view.intervals)
     return to_metres(cm.centroid_px[0], res)
 
@@ -76,7 +100,7 @@ def sfcc_weights(costs: np.ndarray, beta: float = SFCC_BETA) -> np.ndarray:
 def sfcc_goals(view: SwarmView, cfg: Config, beta: float = SFCC_BETA, workspace: dict | None = None) -> np.ndarray:
     """Lloyd's step on the softmax-weighted observed fields (centralized information)."""
     res = cfg.world.resolution_m_per_px
-    prefix = _prefix(workspace, "team_fields", view.team_maps.importance)
+    prefix = _team_prefix(workspace, "team_fields", view.team_maps, None)
     cm = cell_moments(prefix, to_pixel_units(view.positions_m, res), view.intervals)
     w = sfcc_weights(cm.cost_px, beta)
     return weighted_centroids(cm.mass, to_metres(cm.centroid_px, res), w, view.positions_m)

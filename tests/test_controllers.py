@@ -133,3 +133,20 @@ def test_constrained_setup_samples_thresholds():
     assert setup.thresholds.shape == (3,)
     recs = Episode(setup, CvtController("ccvt")).run(12)
     assert (recs[-1].lam >= 0).all()
+
+
+@pytest.mark.parametrize("name", ["ccvt", "sfcc"])
+def test_incremental_team_prefix_equals_full_rebuild(name):
+    """The workspace refills only changed rows; the goals must equal a rebuild from scratch."""
+    from robot_node.controllers import cvt_velocities
+    cfg = small_cfg()
+    ep = Episode(EpisodeSetup.make(cfg, seed=21), CvtController(name))
+    workspace = {}
+    for step in range(15):
+        view = ep.view()
+        if step == 7:
+            ep.dual.lam = np.array([0.6, 0.3, 0.1])      # a lambda change forces a full refill
+            view = ep.view()
+        np.testing.assert_allclose(cvt_velocities(name, view, cfg, workspace), cvt_velocities(name, view, cfg),
+                                   rtol=1e-12, atol=1e-12)
+        ep.step()

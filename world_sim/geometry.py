@@ -71,6 +71,21 @@ class PrefixMoments:
             self._table[moment, :, :, 1:].copy_(self._work)
         return self
 
+    def update_rows(self, rows: np.ndarray, row_maps: np.ndarray) -> "PrefixMoments":
+        """Refill only the given rows; row_maps (K, len(rows), cols) are those rows' new values."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if row_maps.shape != (self.num_maps, len(rows), self.cols):
+            raise ValueError(f"row_maps shape {row_maps.shape} != {(self.num_maps, len(rows), self.cols)}")
+        if len(rows) == 0:
+            return self
+        idx = torch.from_numpy(rows)
+        phi = torch.from_numpy(np.ascontiguousarray(row_maps)).to(torch.float64)
+        for moment in range(3):
+            if moment:
+                phi = phi * self._x
+            self._table[moment, :, idx, 1:] = torch.cumsum(phi, dim=2)
+        return self
+
 
 @dataclass
 class CellMoments:

@@ -55,6 +55,9 @@ class ObservationMaps:
         self.size_px, self.pad_px = size_px, pad_px
         self.importance = np.zeros((num_fields, size_px, size_px), np.float32)
         self.seen = np.zeros((size_px, size_px), bool)
+        # row_version[r] = version of the last integrate that changed row r (for incremental users).
+        self.version = 0
+        self.row_version = np.zeros(size_px, np.int64)
         self.boundary = np.zeros((size_px + 2 * pad_px,) * 2, np.uint8)
 
     def integrate(self, obs: Observation) -> None:
@@ -66,7 +69,13 @@ class ObservationMaps:
             raise ValueError("observation values contain NaN or Inf")
         wr, lr = window_slices(obs.origin_row_px, h, self.size_px)
         wc, lc = window_slices(obs.origin_col_px, w, self.size_px)
-        self.importance[:, wr, wc] = obs.values[:, lr, lc]
+        new_values = obs.values[:, lr, lc]
+        changed = (~self.seen[wr, wc]) | (self.importance[:, wr, wc] != new_values).any(axis=0)
+        changed_rows = np.flatnonzero(changed.any(axis=1))
+        if len(changed_rows):
+            self.version += 1
+            self.row_version[wr.start + changed_rows] = self.version
+        self.importance[:, wr, wc] = new_values
         self.seen[wr, wc] = True
         # Out-of-world pixels of the window, in padded coordinates (clipped to the padding).
         pr, plr = window_slices(obs.origin_row_px + self.pad_px, h, self.boundary.shape[0])
