@@ -112,17 +112,23 @@ def decentralized_goal(maps: ObservationMaps, position_m: np.ndarray, neighbour_
 
     Its cell is the Voronoi cell of itself among {itself} U neighbours, cut to its local window
     (local_map_px square, robot-centred); the goal is that cell's centroid on its observed phi_lambda.
+    Only the cell's bounding box of the window is read.
     """
     res, size = cfg.world.resolution_m_per_px, cfg.sensing.local_map_px
     pixel = position_to_pixel(position_m, res, cfg.world.size_px)
     origin = pixel - size // 2
-    local_map, _ = maps.crop(field_weights, pixel, size)
     pts = np.vstack([np.reshape(position_m, (1, 2)), np.reshape(neighbour_positions_m, (-1, 2))])
     local = to_pixel_units(pts, res) - origin
     nbr = np.arange(1, len(pts))[None, :] if len(pts) > 1 else np.zeros((1, 1), np.int64)
     lo, hi = intervals_against(local, np.arange(size), nbr, size, owners=np.array([0]))
-    cm = cell_moments(_prefix(workspace, "local", local_map), local[:1], (lo, hi))
-    return to_metres(cm.centroid_px[0, 0] + origin, res)
+    rows = np.flatnonzero(hi[:, 0] >= lo[:, 0])
+    if len(rows) == 0:
+        return np.array(position_m, dtype=np.float64)
+    r0, r1 = rows[0], rows[-1] + 1
+    c0, c1 = lo[rows, 0].min(), hi[rows, 0].max() + 1
+    box = maps.weighted_window(field_weights, origin[0] + c0, origin[1] + r0, c1 - c0, r1 - r0)
+    cm = cell_moments(_prefix(workspace, "local", box), local[:1] - (c0, r0), (lo[r0:r1] - c0, hi[r0:r1] - c0))
+    return to_metres(cm.centroid_px[0, 0] + origin + (c0, r0), res)
 
 
 def decentralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:

@@ -93,13 +93,20 @@ class ObservationMaps:
             out += self.importance[m, rows, cols] * w[m]    # strided sub-grids: no reshape copy
         return out
 
+    def weighted_window(self, weights: np.ndarray, origin_col_px: int, origin_row_px: int,
+                        width_px: int, height_px: int) -> np.ndarray:
+        """Weighted importance on any window (origin in world pixels), zeros outside the world."""
+        out = np.zeros((height_px, width_px), np.float32)
+        wr, lr = window_slices(origin_row_px, height_px, self.size_px)
+        wc, lc = window_slices(origin_col_px, width_px, self.size_px)
+        if wr.stop > wr.start and wc.stop > wc.start:
+            out[lr, lc] = self.weighted(weights, wr, wc)
+        return out
+
     def crop(self, weights: np.ndarray, pixel: np.ndarray, size_px: int):
         """Robot-centred (size x size) crops of the weighted importance and of the boundary map."""
         oc, orow = int(pixel[0]) - size_px // 2, int(pixel[1]) - size_px // 2
-        imp = np.zeros((size_px, size_px), np.float32)
-        wr, lr = window_slices(orow, size_px, self.size_px)
-        wc, lc = window_slices(oc, size_px, self.size_px)
-        imp[lr, lc] = self.weighted(weights, wr, wc)
+        imp = self.weighted_window(weights, oc, orow, size_px, size_px)
         br, blr = window_slices(orow + self.pad_px, size_px, self.boundary.shape[0])
         bc, blc = window_slices(oc + self.pad_px, size_px, self.boundary.shape[1])
         bnd = np.zeros((size_px, size_px), np.float32)

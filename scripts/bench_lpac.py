@@ -1,0 +1,93 @@
+"""Benchmark: LPAC per-robot inference (one thread) and training throughput.
+
+Per robot and step, as the ROS node runs it: building the perception input, the CNN, one
+graph-filter hop (neighbour sum) and one layer's combine, the action MLP.  Training: robot samples
+per second for fp32 and bf16 autocast on --threads threads (ratio printed).  Last line key=value.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from robot_node.lpac import LpacNet, neighbour_sum  # noqa: E402
+from robot_node.perception import perception_input  # noqa: E402
+from world_sim.config import Config  # noqa: E402
+from world_sim.fields import generate_fields  # noqa: E402
+from world_sim.sensing import ObservationMaps, sense  # noqa: E402
+
+
+def timed_ms(fn, repeats=50):
+    fn()
+    t = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return 1e3 * (time.perf_counter() - t) / repeats
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--threads", type=int, default=2, help="training threads")
+    ap.add_argument("--batch-graphs", type=int, default=8)
+    ap.add_argument("--neighbours", type=int, default=6)
+    args = ap.parse_args()
+    cfg = Config()
+    rng = np.random.default_rng(0)
+    net = LpacNet(cfg.model, cfg.sensing.cnn_map_px).eval()
+
+    torch.set_num_threads(1)
+    fields = generate_fields(cfg, rng)
+    maps = ObservationMaps(fields.shape[0], cfg.world.size_px, cfg.sensing.local_map_px // 2)
+    pos = np.array([500.3, 400.7])
+    for dx in range(-60, 61, 20):
+        maps.integrate(sense(fields, np.array([500 + dx, 400]), cfg.sensing.sensor_window_px))
+    nbrs = pos + rng.uniform(-150, 150, (args.neighbours, 2))
+    lam = np.full(fields.shape[0], 0.25)
+    t_input = timed_ms(lambda: perception_input(maps, pos, nbrs, lam, cfg))
+    x = torch.from_numpy(perception_input(maps, pos, nbrs, lam, cfg))[None]
+    with torch.no_grad():
+        t_cnn = timed_ms(lambda: net.perception(x))
+        feat = torch.randn(cfg.model.gnn_hidden_dim)
+        received = [(torch.randn(cfg.model.gnn_hidden_dim), 5) for _ in range(args.neighbours)]
+        t_hop = timed_ms(lambda: neighbour_sum(feat, args.neighbours, received))
+        hops = [torch.randn(cfg.model.gnn_hidden_dim) for _ in range(cfg.model.gnn_hops + 1)]
+        t_combine = timed_ms(lambda: net.gnn[1].combine(hops))
+        t_action = timed_ms(lambda: net.action(feat[None]))
+    per_robot = t_input + t_cnn + t_action
+    gnn = cfg.model.gnn_layers * (cfg.model.gnn_hops * t_hop + t_combine)
+    print(f"per robot, 1 thread: input {t_input:.3f} ms, CNN {t_cnn:.3f} ms, action {t_action:.3f} ms "
+          f"-> perception+action {per_robot:.3f} ms")
+    print(f"GNN per robot: hop sum ({args.neighbours} nbrs) {t_hop:.3f} ms, layer combine {t_combine:.3f} ms "
+          f"-> {cfg.model.gnn_layers} layers x {cfg.model.gnn_hops} hops {gnn:.3f} ms (+ network rounds)")
+
+    torch.set_num_threads(args.threads)
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-3)
+    b, n = args.batch_graphs, cfg.robots.num_robots
+    xb = torch.randn(b, n, 4, 32, 32)
+    adj = torch.rand(b, n, n) < 0.2
+    adj = adj | adj.transpose(1, 2)
+    yb = torch.randn(b, n, 2)
+    rates = {}
+    for bf16 in (False, True):
+        def step():
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                out = net(xb, adj)
+            loss = ((out.float() - yb) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        rates[bf16] = b * n / (timed_ms(step, 5) / 1e3)
+        print(f"training {'bf16' if bf16 else 'fp32'}: {rates[bf16]:.0f} robot samples/s on {args.threads} threads")
+    print(f"perception_action_ms={per_robot:.3f} gnn_compute_ms={gnn:.3f} train_fp32_sps={rates[False]:.0f} "
+          f"train_bf16_sps={rates[True]:.0f} bf16_speedup={rates[True] / rates[False]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
