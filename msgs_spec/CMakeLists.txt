@@ -11,6 +11,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FieldObservation.msg"
   "msg/DualWeights.msg"
   "msg/CoverageCosts.msg"
+  "msg/Beacon.msg"
+  "msg/StepTick.msg"
+  "msg/WorldInfo.msg"
+  "msg/RobotStatus.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

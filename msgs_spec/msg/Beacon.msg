@@ -1,0 +1,9 @@
+# Radio beacon: the first round of every control step. Each robot broadcasts its position on the
+# shared beacon topic; every receiver keeps only senders within its communication radius r_c
+# (range filter at the receiver, like a radio), which gives it its neighbour set and degree.
+std_msgs/Header header        # stamp = simulation time of the step [s]; frame_id = world frame
+string sender                 # robot namespace, e.g. robot_3
+uint16 robot_id               # robot index i of namespace robot_<i>
+uint32 step                   # control step index the position belongs to
+float64 x_m                   # sender position x [m], world frame
+float64 y_m                   # sender position y [m], world frame

@@ -1,0 +1,6 @@
+# Start of a simulation step, published by world_sim before that step's poses and observations.
+std_msgs/Header header        # stamp = simulation time of the step (step * dt) [s]
+uint32 step                   # simulation/control step index t
+uint32 num_steps              # episode length S: the state at step S is the last, no action follows
+uint16[] live                 # indices of the robots alive at this step (ascending)
+bool lockstep                 # true: world_sim waits for every live robot's command for this step

@@ -1,0 +1,212 @@
+"""One robot's side of the exact decentralized LPAC GNN, as a pure state machine (no ROS).
+
+Protocol of one control step t (what robot_node runs over topics):
+
+  round B (beacon): every live robot broadcasts its position; each receiver keeps the senders
+      within r_c (d^2 <= r_c^2, the exact test of ``world.comm_adjacency``): its neighbour set
+      N_i(t) and degree deg_i.  The same beacon tells it which peers are within r_c + margin, the
+      only peers whose GNN topics it keeps a subscription to (``subscription_targets``).
+  rounds (l, k), l = 0..L-1, k = 0..K-1: robot i sends y = (S^k X_l)_i, the value it holds for hop k
+      of layer l, with its degree and position; on receiving y_j from every j in N_i(t) it forms
+      (S^{k+1} X_l)_i = sum_j y_j / sqrt(deg_i deg_j) (``lpac.neighbour_sum``, summed in ascending
+      sender order like ``lpac.staged_forward``).  After hop K it applies the layer
+      (``GraphFilter.combine`` + ReLU) and starts layer l+1.  After layer L it acts (``net.action``).
+
+Every packet is checked on arrival: wrong step, sender outside N_i(t) or beyond the exact radius
+(from the position in the packet), or a malformed feature vector is dropped and counted, never used.
+The result equals ``staged_forward`` bit for bit, hence the batched network to float rounding.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .lpac import LpacNet, neighbour_sum
+
+
+class GnnProtocolError(ValueError):
+    """A packet that contradicts the protocol (e.g. a sender sent two different values for one round)."""
+
+
+def neighbour_set(own_id: int, own_pos: np.ndarray, positions: dict[int, np.ndarray], comm_radius_m: float,
+                  live=None) -> list[int]:
+    """Peers within r_c of ``own_pos`` (ascending ids), with the exact test of ``comm_adjacency``."""
+    p = np.asarray(own_pos, np.float64)
+    r2 = comm_radius_m * comm_radius_m
+    out = []
+    for j in sorted(positions):
+        if j == own_id or (live is not None and j not in live):
+            continue
+        if ((np.asarray(positions[j], np.float64) - p) ** 2).sum() <= r2:
+            out.append(j)
+    return out
+
+
+def subscription_targets(own_id: int, own_pos: np.ndarray, positions: dict[int, np.ndarray],
+                         comm_radius_m: float, margin_m: float, live=None) -> set[int]:
+    """Peers within r_c + margin: the only ones whose GNN topic a robot may subscribe to.
+
+    With margin = 2 v_max dt, a peer beyond it now cannot be within r_c at the next step (both move
+    at most v_max dt), so a subscription created at step t is in place before it can be needed.
+    """
+    reach = comm_radius_m + margin_m
+    p = np.asarray(own_pos, np.float64)
+    return {j for j, q in positions.items()
+            if j != own_id and (live is None or j in live)
+            and ((np.asarray(q, np.float64) - p) ** 2).sum() <= reach * reach}
+
+
+def weights_for_step(updates: dict[int, tuple[int, np.ndarray]], step: int, period_steps: int,
+                     lockstep: bool = True):
+    """The field weights that hold for the action at ``step``, or None while they are still due.
+
+    ``updates`` maps update_index -> (valid_from_step, weights).  The weights for step t are those
+    valid from the latest update step <= t.  In lockstep, update k = floor(t / T) is due at step kT
+    and the robot waits for it (None); in real time it takes the latest it has.
+    """
+    usable = [(vf, k, w) for k, (vf, w) in updates.items() if vf <= step]
+    if lockstep:
+        due = step // period_steps
+        if due not in updates or updates[due][0] > step:
+            return None
+    if not usable:
+        return None
+    return max(usable, key=lambda u: (u[0], u[1]))[2]
+
+
+@dataclass
+class Packet:
+    """What a robot sends for one round (maps 1:1 to coverage_interfaces/GnnPacket)."""
+    sender: int
+    step: int
+    layer: int
+    hop: int
+    degree: int
+    position: np.ndarray
+    features: np.ndarray      # float32 (width,)
+
+
+@dataclass
+class GnnExchange:
+    """Robot ``robot``'s exact GNN for one step: feed it packets, send what it returns.
+
+    ``start()`` returns the first packet; ``receive(pkt)`` returns the packets that became due
+    (possibly several rounds at once when buffered packets complete them); ``done`` / ``features``
+    give the last layer's output, ``action()`` the normalised action (net.action).
+    """
+    net: LpacNet
+    robot: int
+    step: int
+    position: np.ndarray
+    neighbours: list[int]
+    x0: torch.Tensor                      # perception features (cnn_feature_dim,)
+    comm_radius_m: float
+    dropped: Counter = field(default_factory=Counter)
+    used: int = 0
+    layer: int = field(init=False, default=0)
+    hop: int = field(init=False, default=0)
+    _hops: list = field(init=False)
+    _inbox: dict = field(init=False, default_factory=dict)      # (layer, hop) -> {sender: (y, deg)}
+    _started: bool = field(init=False, default=False)
+    _sent_rounds: set = field(init=False, default_factory=set)
+
+    def __post_init__(self):
+        self.neighbours = sorted(int(j) for j in self.neighbours)
+        if self.robot in self.neighbours:
+            raise GnnProtocolError(f"robot {self.robot} lists itself as a neighbour")
+        self._nbset = set(self.neighbours)
+        self.degree = len(self.neighbours)
+        self.position = np.asarray(self.position, np.float64)
+        self.x0 = self.x0.detach().to(torch.float32).reshape(-1)
+        self._hops = [self.x0]
+        self.num_layers = len(self.net.gnn)
+        self.widths = [self.net.gnn[0].taps[0].in_features] + [g.taps[0].out_features for g in self.net.gnn]
+
+    @property
+    def done(self) -> bool:
+        return self.layer >= self.num_layers
+
+    @property
+    def features(self) -> torch.Tensor:
+        if not self.done:
+            raise GnnProtocolError(f"robot {self.robot} step {self.step}: GNN still at layer {self.layer} hop {self.hop}")
+        return self._hops[0]
+
+    def action(self) -> torch.Tensor:
+        return self.net.action(self.features)
+
+    def _packet(self) -> Packet:
+        return Packet(self.robot, self.step, self.layer, self.hop, self.degree, self.position,
+                      self._hops[-1].numpy().astype(np.float32, copy=True))
+
+    def start(self) -> list[Packet]:
+        if self._started:
+            raise GnnProtocolError(f"robot {self.robot} step {self.step}: exchange started twice")
+        self._started = True
+        return self._advance()
+
+    def _advance(self) -> list[Packet]:
+        """Complete every round whose packets are all in; return the packets now due (one per round)."""
+        out = []
+        with torch.no_grad():
+            while not self.done:
+                key = (self.layer, self.hop)
+                if key not in self._sent_rounds:
+                    self._sent_rounds.add(key)
+                    if self.degree:                 # nobody in range: nobody to send to
+                        out.append(self._packet())
+                box = self._inbox.get(key, {})
+                if len(box) < self.degree:
+                    break
+                received = [box[j] for j in self.neighbours]   # ascending sender, as staged_forward
+                self._inbox.pop(key, None)
+                self.used += len(received)
+                self._hops.append(neighbour_sum(self._hops[0], self.degree, received))
+                self.hop += 1
+                if self.hop == self.net.gnn[self.layer].hops:
+                    self._hops = [torch.relu(self.net.gnn[self.layer].combine(self._hops))]
+                    self.layer += 1
+                    self.hop = 0
+        return out
+
+    def receive(self, pkt: Packet) -> list[Packet]:
+        """Take one packet (dropped and counted unless it is a valid in-range round value)."""
+        if pkt.step != self.step:
+            self.dropped["wrong_step"] += 1
+            return []
+        if pkt.sender not in self._nbset:
+            self.dropped["not_neighbour"] += 1
+            return []
+        d2 = float(((np.asarray(pkt.position, np.float64) - self.position) ** 2).sum())
+        if d2 > self.comm_radius_m * self.comm_radius_m:
+            self.dropped["out_of_range"] += 1
+            return []
+        if not 0 <= pkt.layer < self.num_layers or not 0 <= pkt.hop < self.net.gnn[pkt.layer].hops:
+            self.dropped["bad_round"] += 1
+            return []
+        feats = np.asarray(pkt.features, np.float32).reshape(-1)
+        if feats.shape != (self.widths[pkt.layer],) or not np.isfinite(feats).all() or pkt.degree < 1:
+            self.dropped["malformed"] += 1
+            return []
+        if (pkt.layer, pkt.hop) < (self.layer, self.hop):
+            self.dropped["duplicate"] += 1          # its round is complete: this is a re-delivery
+            return []
+        box = self._inbox.setdefault((pkt.layer, pkt.hop), {})
+        y = torch.from_numpy(feats.copy())
+        if pkt.sender in box:
+            if not torch.equal(box[pkt.sender][0], y) or box[pkt.sender][1] != pkt.degree:
+                raise GnnProtocolError(f"robot {self.robot} step {self.step}: sender {pkt.sender} sent two different "
+                                       f"values for layer {pkt.layer} hop {pkt.hop}")
+            self.dropped["duplicate"] += 1
+            return []
+        box[pkt.sender] = (y, int(pkt.degree))
+        return self._advance() if self._started else []
+
+    def missing(self) -> list[int]:
+        """Neighbours whose packet for the current round has not arrived."""
+        box = self._inbox.get((self.layer, self.hop), {})
+        return [j for j in self.neighbours if j not in box]
+

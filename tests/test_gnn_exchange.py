@@ -1,0 +1,149 @@
+"""robot_node.gnn_exchange: the per-robot round/hop state machine equals staged_forward exactly
+and the batched LPAC network to 1e-5, whatever order packets arrive in (pure, no ROS)."""
+import random
+from collections import deque
+
+import numpy as np
+import pytest
+import torch
+
+from robot_node.gnn_exchange import (GnnExchange, Packet, neighbour_set, subscription_targets,
+                                     weights_for_step)
+from robot_node.lpac import LpacPolicy, staged_forward
+from world_sim.config import load_config
+from world_sim.world import comm_adjacency
+
+CFG = load_config(None, {"world.size_m": 256.0, "sensing.local_map_px": 128, "sensing.cnn_map_px": 16,
+                         "comm.comm_radius_m": 96.0, "robots.num_robots": 7})
+
+
+def _swarm(seed=0):
+    torch.manual_seed(seed)
+    policy = LpacPolicy.new(CFG)
+    # Non-trivial BatchNorm statistics so eval-mode perception is not an identity.
+    for m in policy.net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    rng = np.random.default_rng(seed)
+    pos = np.empty((7, 2))
+    pos[:4] = [60.0, 60.0] + rng.uniform(-45, 45, size=(4, 2))    # a cluster (a chain at worst)
+    pos[4], pos[5] = [5.0, 250.0], [65.0, 230.0]                  # a pair
+    pos[6] = [250.0, 250.0]                                       # far corner: isolated
+    images = rng.normal(size=(7, 4, 16, 16)).astype(np.float32)
+    return policy, pos, images
+
+
+def _run_exchange(policy, pos, images, order_seed):
+    """Every robot runs its own GnnExchange; packets are delivered one at a time in random order."""
+    n = len(pos)
+    positions = {i: pos[i] for i in range(n)}
+    net = policy.net
+    ex = []
+    with torch.no_grad():
+        for i in range(n):
+            x0 = net.perception(torch.from_numpy(images[i:i + 1]))[0]
+            nb = neighbour_set(i, pos[i], positions, CFG.comm.comm_radius_m)
+            ex.append(GnnExchange(net, i, 5, pos[i], nb, x0, CFG.comm.comm_radius_m))
+    rnd = random.Random(order_seed)
+    queue = []
+    for e in ex:
+        queue += [(j, p) for p in e.start() for j in e.neighbours]     # send to in-range peers only
+    while queue:
+        k = rnd.randrange(len(queue))
+        to, pkt = queue.pop(k)
+        for p in ex[to].receive(pkt):
+            queue += [(j, p) for j in ex[to].neighbours]
+    assert all(e.done for e in ex), [(e.layer, e.hop, e.missing()) for e in ex]
+    with torch.no_grad():
+        return torch.stack([e.action() for e in ex]), ex
+
+
+@pytest.mark.parametrize("order_seed", [0, 1, 2])
+def test_exchange_equals_staged_and_batched(order_seed):
+    policy, pos, images = _swarm()
+    adj = comm_adjacency(pos, CFG.comm.comm_radius_m)
+    assert adj[4, 5] and not adj[6].any() and adj[:4].sum() > 2     # isolated robot, a pair, a cluster
+    actions, ex = _run_exchange(policy, pos, images, order_seed)
+    with torch.no_grad():
+        staged = staged_forward(policy.net, torch.from_numpy(images), adj)
+        batched = policy.net(torch.from_numpy(images)[None], torch.from_numpy(adj)[None])[0]
+    assert torch.equal(actions, staged), (actions - staged).abs().max()
+    torch.testing.assert_close(actions, batched, atol=1e-5, rtol=0)
+    v = policy._to_velocity(actions)
+    np.testing.assert_allclose(v, policy.act_batched(images, adj), atol=1e-5, rtol=0)
+    rounds = CFG.model.gnn_layers * CFG.model.gnn_hops
+    for i, e in enumerate(ex):
+        assert e.used == rounds * adj[i].sum() and sum(e.dropped.values()) == 0
+
+
+def test_all_in_range():
+    policy, pos, images = _swarm(1)
+    pos = 128.0 + np.random.default_rng(3).uniform(-30, 30, size=(7, 2))
+    adj = comm_adjacency(pos, CFG.comm.comm_radius_m)
+    assert adj.sum() == 7 * 6
+    actions, _ = _run_exchange(policy, pos, images, 0)
+    with torch.no_grad():
+        batched = policy.net(torch.from_numpy(images)[None], torch.from_numpy(adj)[None])[0]
+    torch.testing.assert_close(actions, batched, atol=1e-5, rtol=0)
+
+
+def test_packets_are_checked_and_counted():
+    policy, pos, images = _swarm()
+    net = policy.net
+    x0 = torch.zeros(CFG.model.cnn_feature_dim)
+    own = np.array([100.0, 100.0])
+    e = GnnExchange(net, 0, 3, own, [1, 2], x0, 96.0)
+    first = e.start()
+    assert [(p.layer, p.hop, p.degree) for p in first] == [(0, 0, 2)]
+    ok = np.ones(CFG.model.cnn_feature_dim, np.float32)
+    near = own + [50.0, 0.0]
+    assert e.receive(Packet(1, 2, 0, 0, 1, near, ok)) == []                 # previous step
+    assert e.receive(Packet(3, 3, 0, 0, 1, near, ok)) == []                 # not a neighbour
+    assert e.receive(Packet(1, 3, 0, 0, 1, own + [96.0, 0.1], ok)) == []    # just beyond r_c
+    assert e.receive(Packet(1, 3, 0, 0, 1, near, ok[:5])) == []             # wrong width
+    assert e.receive(Packet(1, 3, 9, 0, 1, near, ok)) == []                 # no such layer
+    assert dict(e.dropped) == {"wrong_step": 1, "not_neighbour": 1, "out_of_range": 1, "malformed": 1,
+                               "bad_round": 1}
+    assert e.receive(Packet(1, 3, 0, 0, 1, own + [96.0, 0.0], ok)) == []    # exactly r_c: in range
+    assert e.missing() == [2]
+    out = e.receive(Packet(2, 3, 0, 0, 2, near, ok))
+    assert [(p.layer, p.hop) for p in out] == [(0, 1)]
+    expected = ok / np.sqrt(2 * 1) + ok / np.sqrt(2 * 2)
+    np.testing.assert_array_equal(out[0].features, expected.astype(np.float32))
+    assert e.receive(Packet(2, 3, 0, 0, 2, near, ok)) == [] and e.dropped["duplicate"] == 1
+    assert e.used == 2
+
+
+def test_isolated_robot_needs_no_packet():
+    policy, _, _ = _swarm()
+    e = GnnExchange(policy.net, 0, 0, np.zeros(2), [], torch.ones(CFG.model.cnn_feature_dim), 96.0)
+    assert e.start() == [] and e.done and e.features.shape == (CFG.model.gnn_hidden_dim,)
+
+
+def test_neighbour_and_subscription_sets():
+    pos = {0: np.array([0.0, 0.0]), 1: np.array([96.0, 0.0]), 2: np.array([96.5, 0.0]),
+           3: np.array([97.1, 0.0]), 4: np.array([10.0, 10.0])}
+    assert neighbour_set(0, pos[0], pos, 96.0) == [1, 4]
+    assert neighbour_set(0, pos[0], pos, 96.0, live={0, 2, 4}) == [4]
+    assert subscription_targets(0, pos[0], pos, 96.0, 1.0) == {1, 2, 4}
+    assert subscription_targets(0, pos[0], pos, 96.0, 1.0, live={0, 1, 3}) == {1}
+    # agrees with the batched adjacency
+    p = np.stack([pos[i] for i in range(5)])
+    adj = comm_adjacency(p, 96.0)
+    for i in range(5):
+        assert neighbour_set(i, p[i], pos, 96.0) == np.flatnonzero(adj[i]).tolist()
+
+
+def test_weights_for_step():
+    w0, w1, w2 = np.array([0.5, 0.5]), np.array([0.7, 0.3]), np.array([0.9, 0.1])
+    ups = {0: (0, w0)}
+    assert weights_for_step(ups, 0, 10) is w0 and weights_for_step(ups, 9, 10) is w0
+    assert weights_for_step(ups, 10, 10) is None                  # lockstep: update 1 is due at step 10
+    assert weights_for_step(ups, 10, 10, lockstep=False) is w0    # real time: latest it has
+    ups[1] = (10, w1)
+    assert weights_for_step(ups, 10, 10) is w1 and weights_for_step(ups, 19, 10) is w1
+    assert weights_for_step(ups, 9, 10) is w0                     # the later update does not hold yet
+    ups[2] = (20, w2)
+    assert weights_for_step(ups, 25, 10) is w2
+    assert weights_for_step({}, 0, 10) is None
