@@ -1,0 +1,51 @@
+"""The in-process entry points end to end on a tiny world: outputs, last lines, resumption."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from world_sim.run_log import RunLog, read_run
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "data" / "tiny.toml"
+
+
+def run(*args):
+    out = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout.strip().splitlines()
+
+
+def test_run_episode_writes_csv_and_plot(tmp_path):
+    last = run("scripts/run_episode.py", "--config", str(TINY), "--controller", "dcvt", "--steps", "6",
+               "--robots", "4", "--fields", "2", "--out", str(tmp_path))[-1]
+    kv = dict(item.split("=", 1) for item in last.split())
+    assert kv["controller"] == "dcvt" and kv["steps"] == "6"
+    run_data = read_run(tmp_path / "episode.csv")
+    assert len(run_data["step"]) == 7 and (tmp_path / "episode.png").stat().st_size > 0
+    np.testing.assert_allclose(run_data["lambda_0"] + run_data["lambda_1"], 1.0)
+    assert float(kv["final_max_cost"]) == round(run_data["max_cost"][-1], 4)
+
+
+def test_evaluate_resumes_and_prints_headline(tmp_path):
+    args = ["scripts/evaluate.py", "--config", str(TINY), "--envs", "2", "--robots", "4", "--fields", "2",
+            "--steps", "6", "--controllers", "clairvoyant,ccvt,sfcc", "--workers", "1", "--out", str(tmp_path)]
+    first = run(*args)
+    assert first[-1].startswith("envs=2 formulation=fair clairvoyant_ratio=1.000")
+    assert len(list((tmp_path / "results").glob("*.npz"))) == 6
+    again = run(*args)
+    assert "(6 resumed)" in again[-2] and again[-1].split("wall_s")[0] == first[-1].split("wall_s")[0]
+    assert (tmp_path / "cost_curves.png").exists() and (tmp_path / "table.md").read_text().count("|") > 10
+    constrained = run(*args[:-2], "--out", str(tmp_path / "c"), "--formulation", "constrained", "--mu", "0.5,0.9")
+    assert "infeasible_fields_pct" in constrained[-1] and (tmp_path / "c" / "infeasibility.png").exists()
+
+
+def test_run_log_is_readable_while_incomplete(tmp_path):
+    log = RunLog(tmp_path / "r.csv", 2, 1, 0.5)
+    log.write(0, [1.0, 2.0], [0.5, 0.5], [[1.0, 2.0]])
+    log.write(1, [0.9, 1.5], [0.4, 0.6], [[1.5, 2.0]])
+    data = read_run(tmp_path / "r.csv")            # still open: rows are flushed per step
+    np.testing.assert_allclose(data["max_cost"], [2.0, 1.5])
+    np.testing.assert_allclose(data["time_s"], [0.0, 0.5])
+    log.close()
