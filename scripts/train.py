@@ -3,9 +3,10 @@
 Paper profile (--profile paper): Adam, lr 1e-4, weight decay 1e-3, batch 100 graphs, 100 epochs,
 MSE on normalised actions, best validation model kept.  CPU profile (--profile cpu, the default):
 the same loss and optimiser on this 2-core machine within a time budget: batch 8 graphs, lr 3e-4
-(more, smaller steps fit the budget), 8-fold dihedral augmentation, stops at --max-minutes.
+with cosine decay over the budget (more, smaller steps fit it), 8-fold dihedral augmentation,
+bf16 autocast where the CPU has AVX512-BF16 (--bf16 1, 2.3x here), stops at --max-minutes.
 
-    python scripts/train.py --data data/lpac/bc --out runs/train_cpu
+    python scripts/train.py --data data/lpac/bc --out runs/train_cpu --bf16 1
 Resumes from OUT/last.pt.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
 """
 from __future__ import annotations
@@ -27,8 +28,8 @@ from robot_node.perception import dihedral  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 
 PROFILES = {
-    "cpu": dict(batch_graphs=8, lr=3e-4, epochs=100, max_minutes=60.0),
-    "paper": dict(batch_graphs=100, lr=1e-4, epochs=100, max_minutes=0.0),
+    "cpu": dict(batch_graphs=8, lr=3e-4, epochs=100, max_minutes=60.0, cosine=1),
+    "paper": dict(batch_graphs=100, lr=1e-4, epochs=100, max_minutes=0.0, cosine=0),
 }
 
 
@@ -49,6 +50,8 @@ class Args:
     seed: int = 0
     device: str = "cpu"
     bf16: int = 0                       # bf16 autocast (CPU AVX512-BF16 or GPU)
+    init: str | None = None             # warm start from an LPAC checkpoint (keeps its normalisation)
+    cosine: int = -1                    # cosine lr decay over the budget or the epochs; <0: profile
 
 
 def parse_args() -> Args:
@@ -64,6 +67,7 @@ def parse_args() -> Args:
     a.lr = a.lr or prof["lr"]
     a.epochs = a.epochs or prof["epochs"]
     a.max_minutes = prof["max_minutes"] if a.max_minutes < 0 else a.max_minutes
+    a.cosine = prof["cosine"] if a.cosine < 0 else a.cosine
     return a
 
 
@@ -96,12 +100,13 @@ def main():
     val = np.isin(data["env"], val_envs)
     train_idx, val_idx = np.flatnonzero(~val), np.flatnonzero(val)
 
-    policy = LpacPolicy.new(cfg)
+    policy = LpacPolicy.load(args.init, cfg) if args.init else LpacPolicy.new(cfg)
     net = policy.net.to(args.device)
-    acts = data["actions"][train_idx]
-    # Isotropic scale, zero mean: keeps the normalisation invariant under the dihedral group.
-    net.action_mean.zero_()
-    net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
+    if not args.init:
+        acts = data["actions"][train_idx]
+        # Isotropic scale, zero mean: keeps the normalisation invariant under the dihedral group.
+        net.action_mean.zero_()
+        net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     start_epoch, best_val = 0, float("inf")
     last = out / "last.pt"
@@ -152,6 +157,11 @@ def main():
         bar = tqdm(range(0, len(order), args.batch_graphs), desc=f"epoch {epoch}", leave=False)
         out_of_time = False
         for s in bar:
+            if args.cosine:
+                done = ((time.time() - t0) / (args.max_minutes * 60) if args.max_minutes
+                        else (epoch + s / len(order)) / args.epochs)
+                for group in opt.param_groups:
+                    group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * min(done, 1.0)))
             idx = np.sort(order[s:s + args.batch_graphs])
             loss = loss_of(*batch(idx, int(rng.integers(8)) if args.augment else 0))
             opt.zero_grad(set_to_none=True)
