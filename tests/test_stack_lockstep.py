@@ -1,0 +1,228 @@
+"""The ROS 2 stack end to end: real processes, real DDS, each run in its own domain.
+
+- lockstep equivalence: a 6-robot, 30-step dcvt run with dual updates at steps 10, 20, 30 gives
+  bit for bit the positions, costs and lambda of the in-process ``Episode`` from the same seed;
+- decentralized GNN: every robot's LPAC action (its own perception, 5 layers x 3 hops of packets
+  over topics) equals the batched ``LpacPolicy.act_batched`` on the same graph to 1e-5;
+- in-range only: no robot holds a subscription to a peer beyond r_c + margin, every packet it used
+  came from a peer within r_c, and its subscriptions follow the peers as they move;
+- process hygiene: every PID gone and no /dev/shm/fastrtps_* left after a run, also after Ctrl-C;
+  the launcher refuses to start without the loopback profile.
+"""
+import glob
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from scripts import ros_env  # noqa: E402
+from world_sim.config import load_config  # noqa: E402
+
+SMALL = """
+[world]
+size_m = 256.0
+[sensing]
+local_map_px = 128
+cnn_map_px = 16
+[comm]
+comm_radius_m = 96.0
+[dual]
+period_steps = 10
+[episode]
+seed = {seed}
+"""
+N, STEPS = 6, 30
+
+
+def _shm():
+    return set(glob.glob("/dev/shm/fastrtps_*"))
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is dead for our purpose (its parent reaps it); read its state
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), timeout=240, background=False):
+    """Run scripts/launch_swarm.py in a domain of its own (claimed here, held for the run)."""
+    domain = ros_env.free_domain_id()
+    env = ros_env.ros_environment(domain)
+    cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(N), "--steps", str(steps),
+           "--controller", controller, "--formulation", "fair", "--out", str(out), "--config", str(config),
+           "--no-progress", *extra]
+    if background:
+        return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True), domain
+    try:
+        r = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    finally:
+        domain.release()
+    assert r.returncode == 0, f"launcher failed ({r.returncode}):\n{r.stdout}\n{r.stderr}\n" + "".join(
+        f"--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted((out / "logs").glob("*.log")))
+    return r
+
+
+def _check_hygiene(out: Path, shm_before: set):
+    pids = json.loads((out / "pids.json").read_text())
+    assert len(pids) == N + 2
+    alive = [name for name, pid in pids.items() if _alive(pid)]
+    assert not alive, f"processes left running: {alive}"
+    summary = json.loads((out / "launch_summary.json").read_text())
+    assert summary["killed"] == [], f"had to SIGKILL {summary['killed']}"
+    assert all(e["returncode"] == 0 for e in summary["exits"].values()), summary["exits"]
+    assert _shm() - shm_before == set(), "Fast DDS shared-memory files left behind"
+    return summary
+
+
+def _traces(out: Path):
+    tr = {}
+    for i in range(N):
+        lines = [json.loads(x) for x in (out / f"robot_{i}.trace.jsonl").read_text().splitlines()]
+        tr[i] = {r["step"]: r for r in lines if not r.get("final")}
+    return tr
+
+
+@pytest.fixture(scope="module")
+def small_config(tmp_path_factory):
+    d = tmp_path_factory.mktemp("stack")
+    path = d / "small.toml"
+    path.write_text(SMALL.format(seed=3))
+    return path
+
+
+def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
+    from robot_node.registry import make_controller
+    from world_sim.episode import Episode, EpisodeSetup
+    shm_before = _shm()
+    out = tmp_path / "dcvt"
+    _launch(out, small_config, "dcvt", STEPS)
+    summary = _check_hygiene(out, shm_before)
+    assert summary["dead_robots"] == [] and summary["lockstep"]
+
+    cfg = load_config(out / "config.toml")
+    assert (cfg.robots.num_robots, cfg.episode.num_steps, cfg.dual.period_steps) == (N, STEPS, 10)
+    records = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg)).run()
+    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == list(range(STEPS + 1))
+    ros_pos = np.array([r["positions_m"] for r in rows]).reshape(STEPS + 1, N, 2)
+    ros_cost = np.array([r["costs"] for r in rows])
+    ros_lam = np.array([r["lambda"] for r in rows])
+    ref_pos = np.stack([r.positions_m for r in records])
+    ref_cost = np.stack([r.costs for r in records])
+    ref_lam = np.stack([r.lam for r in records])
+    # The robots move (else equality would be trivial) and lambda changes at each dual update.
+    assert np.abs(ref_pos[-1] - ref_pos[0]).max() > 5.0
+    assert not np.array_equal(ref_lam[9], ref_lam[10]) and not np.array_equal(ref_lam[19], ref_lam[20])
+    assert np.array_equal(ref_lam[10], ref_lam[19])
+    # Bit-exact: same float64 operations in the same order (see docs/ros_stack.md).
+    np.testing.assert_array_equal(ros_pos, ref_pos)
+    np.testing.assert_array_equal(ros_cost, ref_cost)
+    np.testing.assert_array_equal(ros_lam, ref_lam)
+    # The CSV has the in-process runner's columns, and the plot exists.
+    header = (out / "episode.csv").read_text().splitlines()[0].split(",")
+    assert header[:2] == ["step", "time_s"] and header[-1] == f"y_{N - 1}" and "lambda_3" in header
+    assert (out / "episode.png").stat().st_size > 0
+    assert all((out / "logs" / f"{name}.log").exists() for name in ["world_sim", "dual_coordinator"]
+               + [f"robot_{i}" for i in range(N)])
+
+
+def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_config):
+    import torch
+    from robot_node.gnn_exchange import subscription_targets
+    from robot_node.lpac import LpacPolicy
+    from world_sim.world import comm_adjacency
+
+    cfg = load_config(small_config, {"robots.num_robots": N})
+    torch.manual_seed(0)
+    model = tmp_path / "random_lpac.pt"
+    LpacPolicy.new(cfg).save(model)
+    steps = 12
+    shm_before = _shm()
+    out = tmp_path / "lpac"
+    _launch(out, small_config, "lpac", steps, extra=["--model", str(model), "--trace-inputs"])
+    _check_hygiene(out, shm_before)
+
+    policy = LpacPolicy.load(model, cfg)
+    tr = _traces(out)
+    r_c = cfg.comm.comm_radius_m
+    margin = 2 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    rounds = cfg.model.gnn_layers * cfg.model.gnn_hops
+    edges = sub_changes = band = 0
+    worst = 0.0
+    for t in range(steps):
+        recs = [tr[i][t] for i in range(N)]
+        pos = np.array([r["pos"] for r in recs])
+        adj = comm_adjacency(pos, r_c)
+        edges += int(adj.sum())
+        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, cfg.sensing.cnn_map_px,
+                                                                          cfg.sensing.cnn_map_px)
+        batched = policy.act_batched(inputs, adj)
+        ros = np.array([r["action"] for r in recs])
+        worst = max(worst, float(np.abs(ros - batched).max()))
+        np.testing.assert_allclose(ros, batched, atol=1e-5, rtol=0, err_msg=f"step {t}")
+        positions = {j: pos[j] for j in range(N)}
+        for i, r in enumerate(recs):
+            assert r["neighbours"] == np.flatnonzero(adj[i]).tolist(), (t, i)
+            assert set(r["subs"]) == subscription_targets(i, pos[i], positions, r_c, margin), (t, i)
+            dist = np.sqrt(((pos[r["subs"]] - pos[i]) ** 2).sum(-1)) if r["subs"] else np.zeros(0)
+            assert (dist <= r_c + margin).all() and r["max_sub_dist"] <= r_c + margin, (t, i, dist)
+            band += int(((dist > r_c) & (dist <= r_c + margin)).sum())
+            # packets used this step: exactly one per neighbour and round, i.e. only from within r_c
+            assert r["used_packets"] == rounds * len(r["neighbours"]), (t, i, r["used_packets"])
+            sub_changes += len(r["sub_created"]) + len(r["sub_dropped"])
+    assert edges > 0, "no robot had a neighbour: the GNN exchange was not exercised"
+    assert sub_changes > 0
+    print(f"max |decentralized - batched| = {worst:.2e}; {edges} directed edges; {band} subscriptions "
+          f"in the margin band")
+
+
+def test_launcher_refuses_without_profile(tmp_path, small_config):
+    env = dict(os.environ, COVERAGE_DDS_PROFILE=str(tmp_path / "missing.xml"), ROS_DOMAIN_ID="77")
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", "2", "--steps", "2",
+                        "--controller", "dcvt", "--formulation", "fair", "--out", str(tmp_path / "x"),
+                        "--config", str(small_config)], env=env, cwd=REPO, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 1 and "refusing to start" in r.stderr and "missing.xml" in r.stderr, r.stderr
+    assert not (tmp_path / "x" / "pids.json").exists()
+
+
+def test_ctrl_c_stops_every_process(tmp_path, small_config):
+    shm_before = _shm()
+    out = tmp_path / "interrupted"
+    proc, domain = _launch(out, small_config, "dcvt", 100000, background=True)
+    try:
+        deadline = time.monotonic() + 120
+        csv = out / "episode.csv"
+        while time.monotonic() < deadline and proc.poll() is None:
+            if csv.exists() and len(csv.read_text().splitlines()) > 5:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        domain.release()
+    assert proc.returncode == 130, err
+    pids = json.loads((out / "pids.json").read_text())
+    assert not [n for n, pid in pids.items() if _alive(pid)]
+    assert _shm() - shm_before == set()
