@@ -26,6 +26,7 @@ counters, round latencies and the action; the launcher's tests and benchmark rea
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import os
 import time
@@ -351,7 +352,7 @@ class RobotNode(Node):
             m = GnnPacket(sender=rc.ns(self.id), step=pkt.step, layer=pkt.layer, hop=pkt.hop,
                           sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]),
                           sender_y_m=float(pkt.position[1]))
-            m.features = pkt.features
+            m.features = array.array("f", np.ascontiguousarray(pkt.features, np.float32).tobytes())
             m.header.stamp.sec, m.header.stamp.nanosec = stamp_of_step(pkt.step, self.cfg.dynamics.dt_s)
             m.header.frame_id = "world"
             self.pub_gnn.publish(m)

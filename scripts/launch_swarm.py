@@ -374,7 +374,10 @@ def launch(args) -> dict:
             bar = None
         wall = recorder.row_wall
         summary["episode_wall_s"] = wall[-1] - wall[0]
-        summary["steps_per_s"] = args.steps / (wall[-1] - wall[0]) if wall[-1] > wall[0] else float("inf")
+        # Steady rate over steps 1..S: step 0 also carries start-up work (first GNN subscriptions, warm-up).
+        summary["first_step_s"] = wall[1] - wall[0]
+        span = (wall[-1] - wall[1], args.steps - 1) if args.steps >= 2 else (wall[-1] - wall[0], args.steps)
+        summary["steps_per_s"] = span[1] / span[0] if span[0] > 0 else float("inf")
         summary["memory_kib"] = {c.name: memory_kib(c.pid) for c in stack.children}
         summary["final_max_cost"] = float(recorder.last_costs.max())
         summary["dead_robots"] = [c.name for c in stack.children[2:] if c.poll() is not None]

@@ -226,3 +226,31 @@ def test_ctrl_c_stops_every_process(tmp_path, small_config):
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]
     assert _shm() - shm_before == set()
+
+
+def test_plain_twist_commands_give_the_same_run(tmp_path, small_config):
+    """--cmd-vel-type twist (robots that take geometry_msgs/Twist): lockstep attributes each command to
+    the open step, and the run still equals the in-process episode."""
+    from robot_node.registry import make_controller
+    from world_sim.episode import Episode, EpisodeSetup
+    shm_before = _shm()
+    out = tmp_path / "twist"
+    _launch(out, small_config, "dcvt", 12, extra=["--cmd-vel-type", "twist"])
+    _check_hygiene(out, shm_before)
+    cfg = load_config(out / "config.toml")
+    records = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg)).run()
+    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+    np.testing.assert_array_equal(np.array([r["positions_m"] for r in rows]).reshape(13, N, 2),
+                                  np.stack([r.positions_m for r in records]))
+
+
+def test_realtime_mode_runs_at_its_rate(tmp_path, small_config):
+    shm_before = _shm()
+    out = tmp_path / "realtime"
+    _launch(out, small_config, "dcvt", 8, extra=["--realtime", "--rate-hz", "5"])
+    summary = _check_hygiene(out, shm_before)
+    assert not summary["lockstep"]
+    assert 3.0 < summary["steps_per_s"] < 7.0, summary["steps_per_s"]      # fixed rate, not as fast as possible
+    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+    pos = np.array([r["positions_m"] for r in rows])
+    assert len(rows) == 9 and np.abs(pos[-1] - pos[0]).max() > 0.5

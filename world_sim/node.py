@@ -19,6 +19,7 @@ steps at --rate-hz with the latest command of each robot.
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import time
 from pathlib import Path
@@ -154,7 +155,7 @@ class WorldSimNode(Node):
                                      origin_row_px=obs.origin_row_px, resolution_m_per_px=res,
                                      width_px=obs.values.shape[2], height_px=obs.values.shape[1],
                                      num_fields=obs.values.shape[0])
-                m.values = obs.values.ravel()
+                m.values = array.array("f", obs.values.tobytes())      # C copy: a numpy array is checked per element
                 m.inside_world = obs.inside_world.astype(np.uint8).ravel().tobytes()
                 m.header.stamp, m.header.frame_id = clock.clock, "world"
                 self.pub_obs[i].publish(m)

@@ -1,0 +1,128 @@
+"""Benchmark of the ROS 2 stack: lockstep control steps/s with the exact decentralized LPAC GNN.
+
+    python scripts/bench_stack.py --robots 8,16,32 --steps 30 --out runs/bench_stack
+
+For each N it runs ``launch_swarm.launch`` (world_sim + dual_coordinator + N robot processes, the
+paper's config unless --config, LPAC with the shipped model when it exists, else random weights for
+the same config: the cost of a step does not depend on the weights) and reports:
+  steps/s       lockstep steps per second, steps 1..S (step 0 includes start-up work)
+  round median / p99   per-robot GNN round latency: from sending a round's packet to holding every
+                neighbour's packet of that round (ms)
+  discovery     process start to step 0 (every robot ready, endpoints matched), seconds
+  memory        RSS and PSS per robot process (median), world_sim and dual_coordinator (MiB)
+  degree        mean number of in-range neighbours (how much GNN traffic there is)
+Writes OUT/bench.md and OUT/bench.json; the last line is key=value.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from scripts.launch_swarm import build_parser as launch_parser, launch  # noqa: E402
+from world_sim.config import load_config  # noqa: E402
+
+
+def _traces(out: Path, n: int):
+    rounds, beacons, degrees = [], [], []
+    for i in range(n):
+        for line in (out / f"robot_{i}.trace.jsonl").read_text().splitlines():
+            r = json.loads(line)
+            if r.get("final") or r["step"] == 0:
+                continue
+            rounds += r["round_s"]
+            beacons.append(r["beacon_s"])
+            degrees.append(len(r["neighbours"]))
+    return np.array(rounds), np.array(beacons), np.array(degrees)
+
+
+def bench_one(n: int, args, model: str | None) -> dict:
+    out = Path(args.out) / f"n{n}"
+    argv = ["--robots", str(n), "--steps", str(args.steps), "--controller", "lpac", "--formulation", "fair",
+            "--out", str(out), "--spawn", args.spawn, "--no-progress"]
+    if args.config:
+        argv += ["--config", args.config]
+    if model:
+        argv += ["--model", model]
+    t0 = time.monotonic()
+    s = launch(launch_parser().parse_args(argv))
+    rounds, beacons, degrees = _traces(out, n)
+    mem = s["memory_kib"]
+    robot_rss = [mem[f"robot_{i}"].get("rss_kib", np.nan) for i in range(n)]
+    robot_pss = [mem[f"robot_{i}"].get("pss_kib", np.nan) for i in range(n)]
+    row = {"robots": n, "steps": args.steps, "steps_per_s": s["steps_per_s"], "discovery_s": s["discovery_s"],
+           "round_median_ms": float(np.median(rounds) * 1e3) if len(rounds) else None,
+           "round_p99_ms": float(np.percentile(rounds, 99) * 1e3) if len(rounds) else None,
+           "beacon_median_ms": float(np.median(beacons) * 1e3),
+           "mean_degree": float(degrees.mean()),
+           "robot_rss_mib": float(np.median(robot_rss) / 1024), "robot_pss_mib": float(np.median(robot_pss) / 1024),
+           "world_sim_rss_mib": mem["world_sim"].get("rss_kib", 0) / 1024,
+           "world_sim_pss_mib": mem["world_sim"].get("pss_kib", 0) / 1024,
+           "dual_pss_mib": mem["dual_coordinator"].get("pss_kib", 0) / 1024,
+           "total_pss_mib": sum(m.get("pss_kib", 0) for m in mem.values()) / 1024,
+           "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--robots", default="8,16,32")
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--spawn", default="fork", choices=("fork", "exec"))
+    ap.add_argument("--out", default="runs/bench_stack")
+    args = ap.parse_args()
+    sizes = [int(x) for x in args.robots.split(",")]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from robot_node.lpac import LpacPolicy
+    from robot_node.registry import DEFAULT_MODEL
+    rows = []
+    for n in sizes:
+        cfg = load_config(args.config, {"robots.num_robots": n})
+        model = None
+        if DEFAULT_MODEL.exists():
+            try:
+                LpacPolicy.load(DEFAULT_MODEL, cfg)
+                model = str(DEFAULT_MODEL)
+            except Exception as exc:  # noqa: BLE001 - fall back to random weights, say so
+                print(f"shipped model unusable for this config ({exc}); using random weights", flush=True)
+        if model is None:
+            import torch
+            torch.manual_seed(0)
+            model = str(out / "random_lpac.pt")
+            LpacPolicy.new(cfg).save(model)
+        rows.append(bench_one(n, args, model))
+        rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+    (out / "bench.json").write_text(json.dumps(rows, indent=2))
+    lines = ["| robots | steps/s | round median (ms) | round p99 (ms) | beacon median (ms) | mean degree | "
+             "discovery (s) | robot RSS / PSS (MiB) | world_sim PSS (MiB) | total PSS (MiB) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    def f(v, fmt=".1f"):
+        return "-" if v is None else format(v, fmt)
+    for r in rows:
+        lines.append(f"| {r['robots']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} | {f(r['round_p99_ms'])} | "
+                     f"{r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | {r['discovery_s']:.1f} | "
+                     f"{r['robot_rss_mib']:.0f} / {r['robot_pss_mib']:.0f} | {r['world_sim_pss_mib']:.0f} | "
+                     f"{r['total_pss_mib']:.0f} |")
+    (out / "bench.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(" ".join(f"steps_per_s_{r['robots']}={r['steps_per_s']:.2f}" for r in rows) + " "
+          + " ".join(f"discovery_s_{r['robots']}={r['discovery_s']:.1f}" for r in rows) + " "
+          + " ".join(f"round_p50_ms_{r['robots']}={f(r['round_median_ms'])}" for r in rows))
+
+
+if __name__ == "__main__":
+    main()
