@@ -1,8 +1,12 @@
-"""The main job (`make run`): one in-process fair-coverage episode with the primal-dual coordinator.
+"""The main job (`make run`): one fair-coverage episode on the ROS 2 stack, primal-dual coordinator on.
 
-It drives the robots with the shipped LPAC model (robot_node/models/lpac_cpu.pt), or with the
-decentralized CVT when no model is present, and leaves runs/main/episode.csv and episode.png.
-Extra arguments go to scripts/run_episode.py (for example `make run RUN_ARGS="--seed 4"`).
+It starts world_sim, dual_coordinator and one robot_node process per robot (scripts/launch_swarm.py,
+lockstep, DDS on loopback in a free domain), drives the robots with the shipped LPAC model
+(robot_node/models/lpac_cpu.pt) or with the decentralized CVT when no model is present, and leaves
+runs/main/ (episode.csv, episode.png, config.toml, logs/, per-robot traces, launch_summary.json).
+Default: 8 robots, 100 steps (4 dual updates at T = 25) on the paper's 1024 m world.
+Extra arguments go to launch_swarm.py and win over these defaults, e.g.
+`make run RUN_ARGS="--robots 16 --steps 200"`.  The in-process runner stays in scripts/run_episode.py.
 """
 from __future__ import annotations
 
@@ -16,16 +20,15 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.registry import DEFAULT_MODEL  # noqa: E402
-from scripts.run_episode import build_parser, run  # noqa: E402
+from scripts.launch_swarm import main as launch_main  # noqa: E402
+
+DEFAULTS = ["--robots", "8", "--steps", "100", "--formulation", "fair", "--out", "runs/main"]
 
 
-def main():
+def main() -> int:
     controller = "lpac" if DEFAULT_MODEL.exists() else "dcvt"
-    args = build_parser().parse_args(["--controller", controller, "--formulation", "fair", "--out", "runs/main"]
-                                     + sys.argv[1:])
-    result = run(args)
-    print(" ".join(f"{k}={v}" for k, v in result.items()))
+    return launch_main(DEFAULTS + ["--controller", controller] + sys.argv[1:])
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
