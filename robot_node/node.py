@@ -129,7 +129,7 @@ class RobotNode(Node):
         self.trace = None
         if run_dir is not None:
             self.trace = open(Path(run_dir) / f"{rc.ns(robot)}.trace.jsonl", "w")
-        self.create_timer(0.05, rc.guard(self, self._on_timer), clock=rc.steady_clock())
+        self.create_timer(0.1, rc.guard(self, self._on_timer), clock=rc.steady_clock())
 
     # -- inputs -----------------------------------------------------------------------------------
     def _on_info(self, msg: WorldInfo):
