@@ -143,8 +143,10 @@ def _node_argv(kind: str, i: int | None, args, cfg_path: Path, out: Path) -> lis
         return argv
     if kind == "dual_coordinator":
         return common
+    # A robot gives up on a silent peer (beacon or GNN round) well before world_sim gives up on the
+    # robot, so one dead robot cannot get its waiting neighbours marked dead too.
     argv = common + ["--robot", str(i), "--controller", args.controller, "--run-dir", str(out),
-                     "--cmd-vel-type", args.cmd_vel_type]
+                     "--cmd-vel-type", args.cmd_vel_type, "--round-timeout-s", str(args.step_timeout_s / 4)]
     if args.model:
         argv += ["--model", str(args.model)]
     if args.realtime:

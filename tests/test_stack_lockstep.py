@@ -254,3 +254,43 @@ def test_realtime_mode_runs_at_its_rate(tmp_path, small_config):
     rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
     pos = np.array([r["positions_m"] for r in rows])
     assert len(rows) == 9 and np.abs(pos[-1] - pos[0]).max() > 0.5
+
+
+def test_killed_robot_is_marked_dead_and_the_run_goes_on(tmp_path, small_config):
+    """SIGKILL one robot mid-run: world_sim marks it dead after the step timeout, its peers stop waiting
+    for it, the episode finishes scored over the live robots, and its shared memory is cleaned."""
+    shm_before = _shm()
+    out = tmp_path / "killed"
+    steps = 40
+    proc, domain = _launch(out, small_config, "dcvt", steps, extra=["--step-timeout-s", "3"], background=True)
+    try:
+        csv = out / "episode.csv"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if csv.exists() and len(csv.read_text().splitlines()) > 6:
+                break
+            time.sleep(0.1)
+        victim = json.loads((out / "pids.json").read_text())["robot_2"]
+        os.kill(victim, signal.SIGKILL)
+        stdout, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        domain.release()
+    assert proc.returncode == 0, err + "".join(p.read_text()[-2000:] for p in (out / "logs").glob("*.log"))
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    assert list(world["dead"]) == ["2"], world
+    died_at = world["dead"]["2"]
+    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+    assert len(rows) == steps + 1
+    assert all(len(r["live"]) == N for r in rows[:died_at + 1])
+    assert all(r["live"] == [0, 1, 3, 4, 5] for r in rows[died_at + 1:])
+    pos = np.array([r["positions_m"] for r in rows]).reshape(-1, N, 2)
+    assert (pos[died_at:, 2] == pos[died_at, 2]).all()                 # a dead robot does not move
+    assert np.abs(pos[-1, 0] - pos[died_at, 0]).max() > 1.0            # the others do
+    summary = json.loads((out / "launch_summary.json").read_text())
+    assert summary["dead_robots"] == ["robot_2"] and summary["killed"] == []
+    pids = json.loads((out / "pids.json").read_text())
+    assert not [n for n, pid in pids.items() if _alive(pid)]
+    assert _shm() - shm_before == set(), "the killed robot's shared memory was not cleaned"
