@@ -99,11 +99,33 @@ def _traces(out: Path):
     return tr
 
 
+def _check_subscriptions(tr, positions, r_c, margin, steps):
+    """Every robot, every step: neighbours = the exact in-range set, subscriptions = the peers within
+    r_c + margin (never one beyond); returns the number of subscription changes after step 0."""
+    from robot_node.gnn_exchange import subscription_targets
+    from world_sim.world import comm_adjacency
+    changes = 0
+    for t in range(steps):
+        pos = positions[t]
+        adj = comm_adjacency(pos, r_c)
+        peers = {j: pos[j] for j in range(len(pos))}
+        for i in range(len(pos)):
+            r = tr[i][t]
+            np.testing.assert_array_equal(r["pos"], pos[i])
+            assert r["neighbours"] == np.flatnonzero(adj[i]).tolist(), (t, i)
+            assert set(r["subs"]) == subscription_targets(i, pos[i], peers, r_c, margin), (t, i)
+            dist = np.sqrt(((pos[r["subs"]] - pos[i]) ** 2).sum(-1)) if r["subs"] else np.zeros(0)
+            assert (dist <= r_c + margin).all() and r["max_sub_dist"] <= r_c + margin, (t, i, dist)
+            if t > 0:                       # step 0 creates the first subscriptions
+                changes += len(r["sub_created"]) + len(r["sub_dropped"])
+    return changes
+
+
 @pytest.fixture(scope="module")
 def small_config(tmp_path_factory):
     d = tmp_path_factory.mktemp("stack")
     path = d / "small.toml"
-    path.write_text(SMALL.format(seed=3))
+    path.write_text(SMALL.format(seed=1))   # seed 1: pairs cross r_c + margin during the runs
     return path
 
 
@@ -135,6 +157,11 @@ def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
     np.testing.assert_array_equal(ros_pos, ref_pos)
     np.testing.assert_array_equal(ros_cost, ref_cost)
     np.testing.assert_array_equal(ros_lam, ref_lam)
+    # Its robots kept their GNN subscriptions to the peers within r_c + margin as they moved.
+    tr = _traces(out)
+    margin = 2 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    changes = _check_subscriptions(tr, ros_pos, cfg.comm.comm_radius_m, margin, STEPS)
+    assert changes > 0, "no robot moved in or out of another's range: subscription changes untested"
     # The CSV has the in-process runner's columns, and the plot exists.
     header = (out / "episode.csv").read_text().splitlines()[0].split(",")
     assert header[:2] == ["step", "time_s"] and header[-1] == f"y_{N - 1}" and "lambda_3" in header
@@ -145,14 +172,15 @@ def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
 
 def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_config):
     import torch
-    from robot_node.gnn_exchange import subscription_targets
     from robot_node.lpac import LpacPolicy
     from world_sim.world import comm_adjacency
 
     cfg = load_config(small_config, {"robots.num_robots": N})
     torch.manual_seed(0)
     model = tmp_path / "random_lpac.pt"
-    LpacPolicy.new(cfg).save(model)
+    policy = LpacPolicy.new(cfg)
+    policy.net.action_std.fill_(10.0)      # random weights, but actions that mostly saturate: robots move
+    policy.save(model)
     steps = 12
     shm_before = _shm()
     out = tmp_path / "lpac"
@@ -164,11 +192,13 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
     r_c = cfg.comm.comm_radius_m
     margin = 2 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
     rounds = cfg.model.gnn_layers * cfg.model.gnn_hops
-    edges = sub_changes = band = 0
+    positions = np.array([[tr[i][t]["pos"] for i in range(N)] for t in range(steps)])
+    sub_changes = _check_subscriptions(tr, positions, r_c, margin, steps)
+    edges = band = 0
     worst = 0.0
     for t in range(steps):
         recs = [tr[i][t] for i in range(N)]
-        pos = np.array([r["pos"] for r in recs])
+        pos = positions[t]
         adj = comm_adjacency(pos, r_c)
         edges += int(adj.sum())
         inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, cfg.sensing.cnn_map_px,
@@ -177,20 +207,19 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
         ros = np.array([r["action"] for r in recs])
         worst = max(worst, float(np.abs(ros - batched).max()))
         np.testing.assert_allclose(ros, batched, atol=1e-5, rtol=0, err_msg=f"step {t}")
-        positions = {j: pos[j] for j in range(N)}
         for i, r in enumerate(recs):
-            assert r["neighbours"] == np.flatnonzero(adj[i]).tolist(), (t, i)
-            assert set(r["subs"]) == subscription_targets(i, pos[i], positions, r_c, margin), (t, i)
             dist = np.sqrt(((pos[r["subs"]] - pos[i]) ** 2).sum(-1)) if r["subs"] else np.zeros(0)
-            assert (dist <= r_c + margin).all() and r["max_sub_dist"] <= r_c + margin, (t, i, dist)
             band += int(((dist > r_c) & (dist <= r_c + margin)).sum())
             # packets used this step: exactly one per neighbour and round, i.e. only from within r_c
             assert r["used_packets"] == rounds * len(r["neighbours"]), (t, i, r["used_packets"])
-            sub_changes += len(r["sub_created"]) + len(r["sub_dropped"])
+            # every dropped packet was counted, none of them used (counters are cumulative)
+            assert set(r["dropped"]) <= {"out_of_range", "not_neighbour", "stale_step", "after_unsubscribe",
+                                         "duplicate", "wrong_step"}, r["dropped"]
     assert edges > 0, "no robot had a neighbour: the GNN exchange was not exercised"
-    assert sub_changes > 0
+    # robots moved: world positions follow the decentralized actions
+    assert np.abs(positions[-1] - positions[0]).max() > 3.0
     print(f"max |decentralized - batched| = {worst:.2e}; {edges} directed edges; {band} subscriptions "
-          f"in the margin band")
+          f"in the margin band; {sub_changes} subscription changes after step 0 (changes: see the dcvt test)")
 
 
 def test_launcher_refuses_without_profile(tmp_path, small_config):

@@ -71,7 +71,7 @@ class StopFlag:
         return self.reason is not None
 
 
-def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 10.0) -> int:
+def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0) -> int:
     """Create the node with ``make_node()`` after rclpy.init, spin it until it finishes or is stopped.
 
     The node may set ``node.finished = True`` (and ``node.exit_code``) to end the process itself.
@@ -92,11 +92,23 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 10.
         node = make_node()
         executor = EventsExecutor()
         executor.add_node(node)
-        while not stop and not getattr(node, "finished", False):
-            executor.spin_once(timeout_sec=0.1)
-            err = getattr(node, "fatal", None)
-            if err is not None:
-                raise err
+        prof_dir = os.environ.get("COVERAGE_PROFILE_DIR")      # developer aid: cProfile each node
+        prof = None
+        if prof_dir:
+            import cProfile
+            prof = cProfile.Profile()
+            prof.enable()
+        try:
+            while not stop and not getattr(node, "finished", False):
+                executor.spin_once(timeout_sec=0.1)
+                err = getattr(node, "fatal", None)
+                if err is not None:
+                    raise err
+        finally:
+            if prof is not None:
+                prof.disable()
+                name = (node.get_namespace().strip("/") + "_" if node.get_namespace() != "/" else "") + node.get_name()
+                prof.dump_stats(os.path.join(prof_dir, f"{name}.prof"))
         code = int(getattr(node, "exit_code", 0))
     except Exception:       # a node error ends the process with a traceback in its log
         traceback.print_exc()
@@ -105,23 +117,37 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 10.
         if stop:
             print(f"[{time.strftime('%H:%M:%S')}] stopping on {stop.reason}", flush=True)
         # Watchdog: if the DDS teardown hangs, leave anyway (the launcher then cleans shared memory).
-        watchdog = threading.Timer(exit_grace_s, lambda: (print("shutdown hung; exiting", flush=True),
-                                                          os._exit(code or 3)))
+        def hung():
+            import faulthandler
+            print(f"shutdown hung for {exit_grace_s} s; stacks:", flush=True)
+            faulthandler.dump_traceback(all_threads=True)
+            sys.stderr.flush()
+            os._exit(code or 3)
+        watchdog = threading.Timer(exit_grace_s, hung)
         watchdog.daemon = True
         watchdog.start()
         try:
             if node is not None and hasattr(node, "close"):
                 node.close()
+            _phase("executor.shutdown")
             if executor is not None:
                 executor.shutdown()
+            _phase("destroy_node")
             if node is not None:
                 node.destroy_node()
+            _phase("rclpy.shutdown")
             rclpy.try_shutdown()
+            _phase("done")
         finally:
             watchdog.cancel()
         sys.stdout.flush()
         sys.stderr.flush()
     return code
+
+
+def _phase(name: str) -> None:
+    if os.environ.get("COVERAGE_DEBUG_SHUTDOWN"):
+        print(f"[{time.strftime('%H:%M:%S')}] shutdown: {name}", flush=True)
 
 
 def guard(node, fn):
