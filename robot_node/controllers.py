@@ -14,30 +14,15 @@ robots do not re-explore.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from world_sim.config import Config
 from world_sim.geometry import PrefixMoments, cell_moments, intervals_against, to_metres, to_pixel_units
 from world_sim.sensing import ObservationMaps, position_to_pixel
-from world_sim.world import goal_velocity, weighted_centroids
+from world_sim.world import SwarmView, goal_velocity, weighted_centroids
 
 SFCC_BETA = 10.0
 CONTROLLERS = ("clairvoyant", "ccvt", "dcvt", "sfcc")
-
-
-@dataclass
-class SwarmView:
-    """Everything an in-process step knows; each controller takes only its own part of it."""
-    positions_m: np.ndarray                 # (N, 2)
-    field_weights: np.ndarray               # (M,) weights of phi_lambda
-    adjacency: np.ndarray                   # (N, N) bool, communication graph
-    robot_maps: list[ObservationMaps]       # each robot's own maps
-    team_maps: ObservationMaps              # union of all observations (centralized baselines)
-    intervals: tuple                        # exact global Voronoi intervals at positions_m
-    true_masses: np.ndarray                 # (M, N) true-field cell masses (clairvoyant only)
-    true_centroids_m: np.ndarray            # (M, N, 2)
 
 
 def clairvoyant_goals(view: SwarmView) -> np.ndarray:

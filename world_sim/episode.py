@@ -16,7 +16,7 @@ from dual_coordinator.dual import DualState, sample_thresholds
 from .config import Config
 from .geometry import cell_intervals, to_pixel_units
 from .sensing import ObservationMaps, position_to_pixel, sense
-from .world import World, comm_adjacency, initial_positions, integrate
+from .world import SwarmView, World, comm_adjacency, initial_positions, integrate
 
 
 @dataclass
@@ -95,8 +95,7 @@ class Episode:
         self._raw_costs, self._masses, self._centroids = self.world.geometry.evaluate(self.positions,
                                                                                      self._intervals)
 
-    def view(self):
-        from robot_node.controllers import SwarmView
+    def view(self) -> SwarmView:
         return SwarmView(self.positions, self.dual.field_weights(),
                          comm_adjacency(self.positions, self.cfg.comm.comm_radius_m),
                          self.robot_maps, self.team_maps, self._intervals, self._masses, self._centroids)

@@ -1,11 +1,14 @@
 """World model: robot dynamics, the communication graph and per-field coverage scoring."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .config import Config
 from .fields import generate_fields
-from .geometry import CoverageGeometry, intervals_against, to_pixel_units
+from .geometry import CoverageGeometry
+from .sensing import ObservationMaps
 
 
 def initial_positions(cfg: Config, rng: np.random.Generator, num_robots: int | None = None) -> np.ndarray:
@@ -94,13 +97,14 @@ class World:
         return cost, full_mass, full_cen
 
 
-def local_voronoi_intervals(positions_m: np.ndarray, neighbours: list[np.ndarray], cfg: Config):
-    """Per-row cell intervals of each robot against only the given neighbours (global pixels)."""
-    n = len(positions_m)
-    width = max([len(nb) for nb in neighbours] + [1])
-    nbr = np.repeat(np.arange(n)[:, None], width, axis=1)
-    for i, nb in enumerate(neighbours):
-        nbr[i, :len(nb)] = nb
-    p = to_pixel_units(positions_m, cfg.world.resolution_m_per_px)
-    return intervals_against(p, np.arange(cfg.world.size_px), nbr, cfg.world.size_px)
-
+@dataclass
+class SwarmView:
+    """Everything an in-process step knows; each controller takes only its own part of it."""
+    positions_m: np.ndarray                 # (N, 2)
+    field_weights: np.ndarray               # (M,) weights of phi_lambda
+    adjacency: np.ndarray                   # (N, N) bool, communication graph
+    robot_maps: list[ObservationMaps]       # each robot's own maps
+    team_maps: ObservationMaps              # union of all observations (centralized baselines)
+    intervals: tuple                        # exact global Voronoi intervals at positions_m
+    true_masses: np.ndarray                 # (M, N) true-field cell masses (clairvoyant only)
+    true_centroids_m: np.ndarray            # (M, N, 2)
