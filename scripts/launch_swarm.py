@@ -349,6 +349,7 @@ def launch(args) -> dict:
             bar = tqdm(total=args.steps, desc=f"ros {args.controller} {args.formulation} N={args.robots}")
         rows, last_progress = 0, time.monotonic()
         t_first = None
+        reported: set = set()
         while rows < args.steps + 1:
             rows_now = recorder.spin(0.05)
             now = time.monotonic()
@@ -360,6 +361,12 @@ def launch(args) -> dict:
                     bar.update((rows_now - 1) - bar.n)
                     bar.set_postfix(max_cost=f"{recorder.last_costs.max():.3f}")
                 rows, last_progress = rows_now, now
+            for c in stack.children[2:]:
+                if c.poll() is not None and c.name not in reported:
+                    reported.add(c.name)
+                    msg = (f"launch_swarm: warning: {c.name} (pid {c.pid}) exited with code {c.returncode} at "
+                           f"step {max(rows - 1, 0)}; world_sim marks it dead after --step-timeout-s; see {c.log}")
+                    (bar.write(msg, file=sys.stderr) if bar is not None else print(msg, file=sys.stderr))
             core_dead = [c for c in stack.children[:2] if c.poll() is not None]
             if core_dead:
                 c = core_dead[0]
@@ -391,8 +398,10 @@ def launch(args) -> dict:
         exits = stack.stop()
         summary["exits"] = exits
         killed = [n for n, e in exits.items() if e["killed"]]
+        hung = [n for n, e in exits.items() if e["returncode"] == 4]     # ros_common.TEARDOWN_HUNG
+        summary["teardown_hung"] = hung
         left = set(glob.glob("/dev/shm/fastrtps_*")) - shm_before
-        if killed or left:
+        if killed or hung or left:
             shm_clean(os.path.dirname(sys.executable))
             left = set(glob.glob("/dev/shm/fastrtps_*")) - shm_before
         summary["killed"] = killed

@@ -86,7 +86,11 @@ def _check_hygiene(out: Path, shm_before: set):
     assert not alive, f"processes left running: {alive}"
     summary = json.loads((out / "launch_summary.json").read_text())
     assert summary["killed"] == [], f"had to SIGKILL {summary['killed']}"
-    assert all(e["returncode"] == 0 for e in summary["exits"].values()), summary["exits"]
+    # 0, or 4 = work done but the DDS teardown hung and the node's watchdog ended it (known upstream
+    # EventsExecutor issue; the launcher then cleans the shared memory, checked below)
+    assert all(e["returncode"] in (0, 4) for e in summary["exits"].values()), summary["exits"]
+    for name in summary["teardown_hung"]:
+        assert "shutdown hung" in (out / "logs" / f"{name}.log").read_text()
     assert _shm() - shm_before == set(), "Fast DDS shared-memory files left behind"
     return summary
 

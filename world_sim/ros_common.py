@@ -30,6 +30,11 @@ BEACON = "/swarm/beacon"
 STATUS = "/swarm/status"
 
 
+# Exit code of a node whose work finished but whose DDS teardown hung (a known EventsExecutor /
+# Fast DDS issue, see the field notes): the launcher reports it and cleans the shared memory.
+TEARDOWN_HUNG = 4
+
+
 def ns(robot: int) -> str:
     return f"robot_{robot}"
 
@@ -122,7 +127,7 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
             print(f"shutdown hung for {exit_grace_s} s; stacks:", flush=True)
             faulthandler.dump_traceback(all_threads=True)
             sys.stderr.flush()
-            os._exit(code or 3)
+            os._exit(code or TEARDOWN_HUNG)
         watchdog = threading.Timer(exit_grace_s, hung)
         watchdog.daemon = True
         watchdog.start()
