@@ -259,7 +259,7 @@ class RobotNode(Node):
             if step <= self.last_done:
                 return
         tick = self.ticks.get(step)
-        if tick is None or step not in self.poses or step not in self.obs_steps:
+        if tick is None or step not in self.poses:      # the observation is needed only to act
             return
         if step >= tick.num_steps:
             if not self.finished_episode_logged:
@@ -318,6 +318,8 @@ class RobotNode(Node):
 
     def _try_act(self):
         step = self.cur
+        if step not in self.obs_steps:
+            return
         w = weights_for_step(self.dual_updates, step, self.cfg.dual.period_steps, self.lockstep)
         if w is None:
             return

@@ -5,7 +5,7 @@ thresholds equal the in-process ``Episode``'s), dynamics are ``world.integrate``
 ``sensing.sense`` and costs are ``World.score`` normalised by J_ref = mean_m J_m(0).
 
 Per step t it publishes, in this order: /clock (t * dt), /world/tick (step, live robots),
-/<ns>/observation (FieldObservation) and /<ns>/pose (PoseStamped, frame "world", metres), then
+/<ns>/pose (PoseStamped, frame "world", metres), /<ns>/observation (FieldObservation), then
 /coverage/costs (CoverageCosts, J_m / J_ref over the live robots).  It takes /<ns>/cmd_vel
 (TwistStamped whose stamp is the simulation time of the step the command answers; plain Twist
 with --cmd-vel-type twist).
@@ -148,22 +148,23 @@ class WorldSimNode(Node):
         self.pub_tick.publish(tick)
         res, size = cfg.world.resolution_m_per_px, cfg.world.size_px
         pixels = position_to_pixel(self.positions, res, size)
+        # Poses first (small): robots start the beacon round on tick + pose while observations go out.
         for i in range(self.n):
-            if live[i]:
-                obs = sense(self.world.fields, pixels[i], cfg.sensing.sensor_window_px)
-                m = FieldObservation(robot=rc.ns(i), step=t, origin_col_px=obs.origin_col_px,
-                                     origin_row_px=obs.origin_row_px, resolution_m_per_px=res,
-                                     width_px=obs.values.shape[2], height_px=obs.values.shape[1],
-                                     num_fields=obs.values.shape[0])
-                m.values = array.array("f", obs.values.tobytes())      # C copy: a numpy array is checked per element
-                m.inside_world = obs.inside_world.astype(np.uint8).ravel().tobytes()
-                m.header.stamp, m.header.frame_id = clock.clock, "world"
-                self.pub_obs[i].publish(m)
             p = PoseStamped()
             p.header.stamp, p.header.frame_id = clock.clock, "world"
             p.pose.position.x, p.pose.position.y = float(self.positions[i, 0]), float(self.positions[i, 1])
             p.pose.orientation.w = 1.0
             self.pub_pose[i].publish(p)
+        for i in np.flatnonzero(live):
+            obs = sense(self.world.fields, pixels[i], cfg.sensing.sensor_window_px)
+            m = FieldObservation(robot=rc.ns(i), step=t, origin_col_px=obs.origin_col_px,
+                                 origin_row_px=obs.origin_row_px, resolution_m_per_px=res,
+                                 width_px=obs.values.shape[2], height_px=obs.values.shape[1],
+                                 num_fields=obs.values.shape[0])
+            m.values = array.array("f", obs.values.tobytes())      # C copy: a numpy array is checked per element
+            m.inside_world = obs.inside_world.astype(np.uint8).ravel().tobytes()
+            m.header.stamp, m.header.frame_id = clock.clock, "world"
+            self.pub_obs[i].publish(m)
         raw, _, _ = self.world.score(self.positions, live)
         costs = raw / self.cost_ref
         c = CoverageCosts(step=t, costs=costs.tolist(), max_cost=float(costs.max()), live_robots=int(live.sum()),
