@@ -141,6 +141,10 @@ class RobotNode(Node):
 
     def _on_tick(self, msg: StepTick):
         self.ticks[int(msg.step)] = msg
+        if not self.lockstep and self.phase != "idle" and msg.step > self.cur:
+            # Real time: the world moved on; drop this step (its peers drop it too) and take the new state.
+            self.dropped["aborted_steps"] += 1
+            self.exchange, self.phase, self.last_done, self.cur = None, "idle", self.cur, None
         self._advance()
 
     def _on_pose(self, msg: PoseStamped):
