@@ -60,11 +60,11 @@ def _alive(pid):
         return False
 
 
-def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), timeout=240, background=False):
+def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), timeout=240, background=False, robots=N):
     """Run scripts/launch_swarm.py in a domain of its own (claimed here, held for the run)."""
     domain = ros_env.free_domain_id()
     env = ros_env.ros_environment(domain)
-    cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(N), "--steps", str(steps),
+    cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(robots), "--steps", str(steps),
            "--controller", controller, "--formulation", "fair", "--out", str(out), "--config", str(config),
            "--no-progress", *extra]
     if background:
@@ -79,9 +79,9 @@ def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), time
     return r
 
 
-def _check_hygiene(out: Path, shm_before: set):
+def _check_hygiene(out: Path, shm_before: set, robots=N):
     pids = json.loads((out / "pids.json").read_text())
-    assert len(pids) == N + 2
+    assert len(pids) == robots + 2
     alive = [name for name, pid in pids.items() if _alive(pid)]
     assert not alive, f"processes left running: {alive}"
     summary = json.loads((out / "launch_summary.json").read_text())
@@ -327,3 +327,19 @@ def test_killed_robot_is_marked_dead_and_the_run_goes_on(tmp_path, small_config)
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]
     assert _shm() - shm_before == set(), "the killed robot's shared memory was not cleaned"
+
+
+def test_exec_spawn_one_interpreter_per_node(tmp_path, small_config):
+    """--spawn exec (`python -m <package>.node` per process, as on a real robot) gives the same run."""
+    from robot_node.registry import make_controller
+    from world_sim.episode import Episode, EpisodeSetup
+    shm_before = _shm()
+    out = tmp_path / "exec"
+    _launch(out, small_config, "dcvt", 5, extra=["--spawn", "exec"], robots=3)
+    _check_hygiene(out, shm_before, robots=3)
+    cfg = load_config(out / "config.toml")
+    records = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg)).run()
+    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+    np.testing.assert_array_equal(np.array([r["positions_m"] for r in rows]).reshape(6, 3, 2),
+                                  np.stack([r.positions_m for r in records]))
+    np.testing.assert_array_equal(np.array([r["costs"] for r in rows]), np.stack([r.costs for r in records]))
