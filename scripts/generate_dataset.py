@@ -3,7 +3,10 @@
 Every sampled state stores, for each robot, what that robot perceives (the 4-channel input), the
 communication graph and the clairvoyant CVT action (the label).  With --policy CKPT the robots are
 driven by that LPAC checkpoint instead (DAgger: its states, the expert's labels), mixed with the
-expert by --expert-prob.  One shard per environment, written atomically: a rerun resumes.
+expert by --expert-prob.  With --fields M > 1 the states come from fair-coverage episodes with the
+primal-dual loop running, labelled by the clairvoyant CVT on phi_lambda (still single-field
+coverage, of the field the robots actually see).  One shard per environment, written
+atomically: a rerun resumes.
 
     python scripts/generate_dataset.py --out data/lpac/bc --envs 48
 """
@@ -37,7 +40,8 @@ class Args:
     envs: int = 48
     first_env: int = 0
     robots: int = 32
-    gaussians: int = 32            # single field: M = 4 x 8 Gaussians in one
+    gaussians: int = 32            # per field; single field: M = 4 x 8 Gaussians in one
+    fields: int = 1                # > 1: fair coverage of phi_lambda with the dual running
     steps: int = 500
     sample_every: int = 10         # 51 states per env; about 60% near-converged
     workers: int = 2
@@ -77,7 +81,7 @@ class _Driver:
 
 
 def make_env_config(args: Args):
-    return load_config(args.config, {"fields.num_fields": 1, "fields.gaussians_per_field": args.gaussians,
+    return load_config(args.config, {"fields.num_fields": args.fields, "fields.gaussians_per_field": args.gaussians,
                                      "robots.num_robots": args.robots, "episode.num_steps": args.steps})
 
 
