@@ -22,6 +22,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -30,8 +31,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts.launch_swarm import build_parser as launch_parser, launch  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
+from world_sim.ros_common import set_parent_death_signal  # noqa: E402
 
 
 def _traces(out: Path, n: int):
@@ -56,7 +57,12 @@ def bench_one(n: int, args, model: str | None) -> dict:
     if model:
         argv += ["--model", model]
     t0 = time.monotonic()
-    s = launch(launch_parser().parse_args(argv))
+    # One launcher process per run: a process that already ran rclpy must not fork nodes.
+    r = subprocess.run([sys.executable, str(Path(__file__).resolve().parent / "launch_swarm.py")] + argv,
+                       capture_output=True, text=True, preexec_fn=set_parent_death_signal)   # dies with us
+    if r.returncode != 0:
+        raise SystemExit(f"bench_stack: launch_swarm.py failed for N={n} (code {r.returncode}):\n{r.stderr[-3000:]}")
+    s = json.loads((out / "launch_summary.json").read_text())
     rounds, beacons, degrees = _traces(out, n)
     mem = s["memory_kib"]
     robot_rss = [mem[f"robot_{i}"].get("rss_kib", np.nan) for i in range(n)]

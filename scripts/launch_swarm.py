@@ -211,10 +211,15 @@ def memory_kib(pid: int) -> dict:
     return out
 
 
+_RCLPY_USED = False     # set once this process has initialised rclpy: forking it afterwards is unsafe
+
+
 class Recorder:
     """The launcher's own ROS node: writes episode.csv from /coverage/costs and the dual weights."""
 
     def __init__(self, cfg, out: Path, meta: dict):
+        global _RCLPY_USED
+        _RCLPY_USED = True
         import rclpy
         from rclpy.experimental import EventsExecutor
         from coverage_interfaces.msg import CoverageCosts, DualWeights, WorldInfo
@@ -305,6 +310,10 @@ def launch(args) -> dict:
     cfg_path = out / "config.toml"
     cfg_path.write_text(dump_toml(cfg))
 
+    if args.spawn == "fork" and _RCLPY_USED:
+        # DDS threads of the earlier run would be copied mid-lock into the children, which then hang.
+        raise LaunchError("--spawn fork needs a launcher process that has not run rclpy yet: start one "
+                          "launcher process per run (scripts/bench_stack.py does)")
     if args.controller == "lpac":
         from robot_node.lpac import CheckpointError, LpacPolicy
         from robot_node.registry import DEFAULT_MODEL
