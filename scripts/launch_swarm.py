@@ -198,6 +198,17 @@ def _exec_child(module: str, argv: list[str], log: Path, env: dict) -> subproces
         f.close()
 
 
+def _teardown_hung(log: Path) -> bool:
+    """The node finished, was stopped, and its watchdog ended a hung DDS teardown (see ros_common)."""
+    from world_sim.ros_common import TEARDOWN_HUNG_MARK
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        return False
+    tail = text[text.rfind("teardown (watchdog"):] if "teardown (watchdog" in text else ""
+    return TEARDOWN_HUNG_MARK in tail
+
+
 def memory_kib(pid: int) -> dict:
     """RSS and PSS of a process from /proc/<pid>/smaps_rollup (KiB)."""
     out = {}
@@ -407,7 +418,8 @@ def launch(args) -> dict:
         exits = stack.stop()
         summary["exits"] = exits
         killed = [n for n, e in exits.items() if e["killed"]]
-        hung = [n for n, e in exits.items() if e["returncode"] == 4]     # ros_common.TEARDOWN_HUNG
+        hung = [c.name for c in stack.children if c.returncode not in (0, None) and not c.killed
+                and _teardown_hung(c.log)]
         summary["teardown_hung"] = hung
         left = set(glob.glob("/dev/shm/fastrtps_*")) - shm_before
         if killed or hung or left:

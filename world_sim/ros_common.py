@@ -4,9 +4,9 @@
 and SIGINT set a stop flag instead), the EventsExecutor (field notes: about 3x the
 SingleThreadedExecutor on many small messages), and on the way out ``executor.shutdown()`` before
 ``destroy_node()`` and ``rclpy.shutdown()`` (without that order the EventsExecutor can hang in the
-DDS participant destructor).  A watchdog thread ends the process with ``os._exit`` if shutdown still
-hangs, and the kernel sends the node SIGTERM when its parent (the launcher) dies, so no node outlives
-its launcher.
+DDS participant destructor).  A faulthandler watchdog (a C thread, so it also fires when the hang
+holds the GIL) dumps the stacks and exits if the teardown still hangs, and the kernel sends the node
+SIGTERM when its parent (the launcher) dies, so no node outlives its launcher.
 """
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ import ctypes
 import os
 import signal
 import sys
-import threading
 import time
 import traceback
 
@@ -30,9 +29,9 @@ BEACON = "/swarm/beacon"
 STATUS = "/swarm/status"
 
 
-# Exit code of a node whose work finished but whose DDS teardown hung (a known EventsExecutor /
-# Fast DDS issue, see the field notes): the launcher reports it and cleans the shared memory.
-TEARDOWN_HUNG = 4
+# A node whose DDS teardown hangs (a known EventsExecutor / Fast DDS issue, see the field notes) is
+# ended by faulthandler: exit code 1 and this marker (faulthandler's own text) in its log.
+TEARDOWN_HUNG_MARK = "Timeout ("
 
 
 def ns(robot: int) -> str:
@@ -121,16 +120,12 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
     finally:
         if stop:
             print(f"[{time.strftime('%H:%M:%S')}] stopping on {stop.reason}", flush=True)
-        # Watchdog: if the DDS teardown hangs, leave anyway (the launcher then cleans shared memory).
-        def hung():
-            import faulthandler
-            print(f"shutdown hung for {exit_grace_s} s; stacks:", flush=True)
-            faulthandler.dump_traceback(all_threads=True)
-            sys.stderr.flush()
-            os._exit(code or TEARDOWN_HUNG)
-        watchdog = threading.Timer(exit_grace_s, hung)
-        watchdog.daemon = True
-        watchdog.start()
+        # Watchdog: if the DDS teardown hangs, dump the stacks and leave (the launcher then cleans the
+        # shared memory).  faulthandler's timer is a C thread: it fires even when the hang is inside a
+        # C++ call that holds the GIL, where a Python timer thread would never run.
+        import faulthandler
+        print(f"[{time.strftime('%H:%M:%S')}] teardown (watchdog {exit_grace_s:g} s)", flush=True)
+        faulthandler.dump_traceback_later(exit_grace_s, exit=True, file=sys.stderr)
         try:
             if node is not None and hasattr(node, "close"):
                 node.close()
@@ -144,7 +139,7 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
             rclpy.try_shutdown()
             _phase("done")
         finally:
-            watchdog.cancel()
+            faulthandler.cancel_dump_traceback_later()
         sys.stdout.flush()
         sys.stderr.flush()
     return code
