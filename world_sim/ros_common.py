@@ -145,6 +145,18 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
     return code
 
 
+def exit_process(code: int) -> None:
+    """End a node process right after ``run_node``: flush stdio and ``os._exit``.
+
+    Every DDS entity is destroyed and rclpy is shut down by then; a normal interpreter exit would
+    still run Fast DDS's static destructors, which were seen to hang at 32+ processes (every process
+    of a 32-robot exec-spawned run) after the watchdog had been disarmed.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _phase(name: str) -> None:
     if os.environ.get("COVERAGE_DEBUG_SHUTDOWN"):
         print(f"[{time.strftime('%H:%M:%S')}] shutdown: {name}", flush=True)
