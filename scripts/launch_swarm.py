@@ -321,6 +321,11 @@ def launch(args) -> dict:
     cfg_path = out / "config.toml"
     cfg_path.write_text(dump_toml(cfg))
 
+    if args.spawn == "fork":
+        # Forked nodes must not inherit an intra-op thread pool (their first parallel torch op would
+        # hang): keep torch single-threaded in this process, whoever imported it first.
+        import torch
+        torch.set_num_threads(1)
     if args.spawn == "fork" and _RCLPY_USED:
         # DDS threads of the earlier run would be copied mid-lock into the children, which then hang.
         raise LaunchError("--spawn fork needs a launcher process that has not run rclpy yet: start one "

@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import os
 
+# Before anything imports torch: the launcher forks the nodes, and a forked child must not inherit
+# a parent's intra-op thread pool (it would hang in its first parallel torch op).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import sys
 from pathlib import Path
