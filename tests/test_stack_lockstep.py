@@ -342,3 +342,21 @@ def test_exec_spawn_one_interpreter_per_node(tmp_path, small_config):
     np.testing.assert_array_equal(np.array([r["positions_m"] for r in rows]).reshape(6, 3, 2),
                                   np.stack([r.positions_m for r in records]))
     np.testing.assert_array_equal(np.array([r["costs"] for r in rows]), np.stack([r.costs for r in records]))
+
+
+def test_main_job_runs_the_stack(tmp_path):
+    """`make run`'s entry point (scripts/main.py: LPAC when the model ships, else dcvt; paper config),
+    shortened: it imports torch before the launcher forks the nodes, which must not hang them."""
+    shm_before = _shm()
+    out = tmp_path / "main"
+    domain = ros_env.free_domain_id()
+    try:
+        r = subprocess.run([sys.executable, str(REPO / "scripts" / "main.py"), "--robots", "3", "--steps", "3",
+                            "--out", str(out), "--no-progress", "--start-timeout-s", "120"],
+                           env=ros_env.ros_environment(domain), cwd=REPO, capture_output=True, text=True, timeout=240)
+    finally:
+        domain.release()
+    assert r.returncode == 0, r.stderr[-3000:]
+    _check_hygiene(out, shm_before, robots=3)
+    rows = (out / "episode.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4 and (out / "episode.png").exists()
