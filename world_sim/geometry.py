@@ -23,7 +23,6 @@ import torch
 from scipy.spatial import Delaunay, QhullError
 
 _BIG = np.float64(2**40)
-_SMALL_MAP_PX = 1 << 17      # below this, numpy cumsum beats torch's per-call overhead
 
 
 class PrefixMoments:
@@ -64,16 +63,6 @@ class PrefixMoments:
         if maps.shape != (self.num_maps, self.rows, self.cols):
             raise ValueError(f"maps shape {maps.shape} differs from the table's "
                              f"{(self.num_maps, self.rows, self.cols)}")
-        if maps.size <= _SMALL_MAP_PX:
-            # Small maps (a robot's local window): numpy, without torch's per-call overhead.
-            table = self._table.numpy()
-            phi = maps.astype(np.float64)
-            x = self._x.numpy()
-            for moment in range(3):
-                if moment:
-                    phi = phi * x
-                np.cumsum(phi, axis=2, out=table[moment, :, :, 1:])
-            return self
         self._phi.copy_(torch.from_numpy(np.ascontiguousarray(maps)))
         for moment in range(3):
             if moment:
