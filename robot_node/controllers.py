@@ -33,8 +33,9 @@ def clairvoyant_goals(view: SwarmView) -> np.ndarray:
 def _prefix(workspace: dict | None, key: str, maps: np.ndarray) -> PrefixMoments:
     """Prefix sums of ``maps``, refilling the workspace's buffers when their shape fits."""
     old = workspace.get(key) if workspace is not None else None
-    if old is not None and old.num_maps * old.rows * old.cols == maps.size and maps.shape[-2:] == (old.rows, old.cols):
-        return old.update(maps)
+    stack = maps[None] if maps.ndim == 2 else maps
+    if old is not None and stack.shape == (old.num_maps, old.rows, old.cols):
+        return old.update(stack)
     new = PrefixMoments(maps)
     if workspace is not None:
         workspace[key] = new

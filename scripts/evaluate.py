@@ -191,7 +191,8 @@ def main():
         status = [s for s in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs), desc="episodes")]
     wall = time.time() - t0
     ran = status.count("written")
-    dt_s = 0.5
+    from world_sim.config import load_config
+    dt_s = load_config(args.config).dynamics.dt_s      # the plot's time axis follows the config
     if args.formulation == "fair":
         res = load(out, envs, controllers, None)
         rows, final = fair_table(res, controllers)
