@@ -75,6 +75,19 @@ class DualState:
         self._sum = np.zeros(n_dual)
         self._count = 0
 
+    def resume(self, lam: np.ndarray, updates: int, slack: np.ndarray) -> None:
+        """Continue from a published update (a restarted coordinator): its lambda, index and slack; the
+        next window starts empty, as it did right after that update."""
+        lam, slack = np.asarray(lam, np.float64), np.asarray(slack, np.float64)
+        if lam.shape != self.lam.shape or not np.isfinite(lam).all() or (lam < 0).any():
+            raise ValueError(f"resumed lambda must be {self.lam.size} finite non-negative values, got {lam.tolist()!r}")
+        if slack.shape != self.slack.shape or not isinstance(updates, int) or updates < 0:
+            raise ValueError(f"resumed update {updates!r} with slack {slack.tolist()!r} does not fit "
+                             f"{self.slack.size} dual variables")
+        self.lam, self.slack, self.updates = lam.copy(), slack.copy(), updates
+        self._sum[:] = 0.0
+        self._count = 0
+
     def field_weights(self) -> np.ndarray:
         return np.concatenate([[1.0], self.lam]) if self.objective else self.lam.copy()
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .lpac import LpacNet, neighbour_sum
+from .lpac import LpacNet, delayed_robot_step, neighbour_sum, pack_delayed, unpack_delayed
 
 
 class GnnProtocolError(ValueError):
@@ -77,6 +77,9 @@ def weights_for_step(updates: dict[int, tuple[int, np.ndarray]], step: int, peri
     return max(usable, key=lambda u: (u[0], u[1]))[2]
 
 
+MODE_EXACT, MODE_DELAYED = 0, 1      # coverage_interfaces/GnnPacket.MODE_*
+
+
 @dataclass
 class Packet:
     """What a robot sends for one round (maps 1:1 to coverage_interfaces/GnnPacket)."""
@@ -87,6 +90,7 @@ class Packet:
     degree: int
     position: np.ndarray
     features: np.ndarray      # float32 (width,)
+    mode: int = MODE_EXACT
 
 
 @dataclass
@@ -112,6 +116,8 @@ class GnnExchange:
     _inbox: dict = field(init=False, default_factory=dict)      # (layer, hop) -> {sender: (y, deg)}
     _started: bool = field(init=False, default=False)
     _sent_rounds: set = field(init=False, default_factory=set)
+    _skipped: dict = field(init=False, default_factory=dict)    # (layer, hop) -> neighbours given up on
+    missing_links: Counter = field(default_factory=Counter)     # neighbour -> rounds done without its packet
 
     def __post_init__(self):
         self.neighbours = sorted(int(j) for j in self.neighbours)
@@ -159,9 +165,9 @@ class GnnExchange:
                     if self.degree:                 # nobody in range: nobody to send to
                         out.append(self._packet())
                 box = self._inbox.get(key, {})
-                if len(box) < self.degree:
+                if len(box) < self.degree and key not in self._skipped:
                     break
-                received = [box[j] for j in self.neighbours]   # ascending sender, as staged_forward
+                received = [box[j] for j in self.neighbours if j in box]   # ascending sender, as staged_forward
                 self._inbox.pop(key, None)
                 self.used += len(received)
                 self._hops.append(neighbour_sum(self._hops[0], self.degree, received))
@@ -191,16 +197,19 @@ class GnnExchange:
         if feats.shape != (self.widths[pkt.layer],) or not np.isfinite(feats).all() or pkt.degree < 1:
             self.dropped["malformed"] += 1
             return []
+        if pkt.mode != MODE_EXACT:
+            self.dropped["wrong_mode"] += 1
+            return []
         if (pkt.layer, pkt.hop) < (self.layer, self.hop):
-            self.dropped["duplicate"] += 1          # its round is complete: this is a re-delivery
+            # its round is complete: a re-delivery, or a packet that came after the round timed out
+            self.dropped["late" if pkt.sender in self._skipped.get((pkt.layer, pkt.hop), ()) else "duplicate"] += 1
             return []
         box = self._inbox.setdefault((pkt.layer, pkt.hop), {})
         y = torch.from_numpy(feats.copy())
         if pkt.sender in box:
-            if not torch.equal(box[pkt.sender][0], y) or box[pkt.sender][1] != pkt.degree:
-                raise GnnProtocolError(f"robot {self.robot} step {self.step}: sender {pkt.sender} sent two different "
-                                       f"values for layer {pkt.layer} hop {pkt.hop}")
-            self.dropped["duplicate"] += 1
+            # A second, different value for one round (a peer restarted mid-step): keep the first.
+            same = torch.equal(box[pkt.sender][0], y) and box[pkt.sender][1] == pkt.degree
+            self.dropped["duplicate" if same else "conflicting"] += 1
             return []
         box[pkt.sender] = (y, int(pkt.degree))
         return self._advance() if self._started else []
@@ -209,4 +218,110 @@ class GnnExchange:
         """Neighbours whose packet for the current round has not arrived."""
         box = self._inbox.get((self.layer, self.hop), {})
         return [j for j in self.neighbours if j not in box]
+
+    def give_up_round(self) -> list[Packet]:
+        """Complete the current round with the links that arrived (a lost packet's term is left out of
+        the sum; degrees are unchanged).  Returns the packets now due."""
+        if self.done:
+            return []
+        missing = self.missing()
+        self._skipped[(self.layer, self.hop)] = set(missing)
+        self.missing_links.update(missing)
+        return self._advance()
+
+
+@dataclass
+class DelayedExchange:
+    """Robot ``robot``'s delayed graph filter for one step: one packet per neighbour.
+
+    It sends its hop values of its previous step (``previous``: per layer (K, width), zeros before its
+    first step) with its degree now, takes the same from each neighbour, and applies
+    ``lpac.delayed_robot_step``.  ``sent`` is what it will send at its next step.  Same interface as
+    ``GnnExchange``, so robot_node drives both alike.
+    """
+    net: LpacNet
+    robot: int
+    step: int
+    position: np.ndarray
+    neighbours: list[int]
+    x0: torch.Tensor
+    comm_radius_m: float
+    previous: list | None = None
+    dropped: Counter = field(default_factory=Counter)
+    used: int = 0
+    missing_links: Counter = field(default_factory=Counter)
+    sent: list | None = field(init=False, default=None)
+    _inbox: dict = field(init=False, default_factory=dict)
+    _out: torch.Tensor | None = field(init=False, default=None)
+    _started: bool = field(init=False, default=False)
+    _gave_up: bool = field(init=False, default=False)
+
+    def __post_init__(self):
+        self.neighbours = sorted(int(j) for j in self.neighbours)
+        self._nbset = set(self.neighbours)
+        self.degree = len(self.neighbours)
+        self.position = np.asarray(self.position, np.float64)
+        self.x0 = self.x0.detach().to(torch.float32).reshape(-1)
+        if self.previous is None:
+            self.previous = [torch.zeros(g.hops, g.taps[0].in_features) for g in self.net.gnn]
+        self.width = sum(g.hops * g.taps[0].in_features for g in self.net.gnn)
+        self.layer = self.hop = 0       # for log messages: the single round of the step
+
+    @property
+    def done(self) -> bool:
+        return self._out is not None
+
+    def action(self) -> torch.Tensor:
+        if self._out is None:
+            raise GnnProtocolError(f"robot {self.robot} step {self.step}: delayed GNN still waits for {self.missing()}")
+        return self._out
+
+    def start(self) -> list[Packet]:
+        if self._started:
+            raise GnnProtocolError(f"robot {self.robot} step {self.step}: exchange started twice")
+        self._started = True
+        # Only this step's neighbours use this step's packet: with none, nothing is sent.
+        out = [Packet(self.robot, self.step, 0, 0, self.degree, self.position, pack_delayed(self.previous),
+                      MODE_DELAYED)] if self.degree else []
+        return out + self._finish()
+
+    def _finish(self) -> list[Packet]:
+        if self._out is None and (len(self._inbox) == self.degree or self._gave_up):
+            received = [self._inbox[j] for j in self.neighbours if j in self._inbox]
+            self.used += len(received)
+            with torch.no_grad():
+                self._out, self.sent = delayed_robot_step(self.net, self.x0, self.degree, received)
+        return []
+
+    def receive(self, pkt: Packet) -> list[Packet]:
+        if pkt.step != self.step:
+            self.dropped["wrong_step"] += 1
+            return []
+        if pkt.sender not in self._nbset:
+            self.dropped["not_neighbour"] += 1
+            return []
+        if float(((np.asarray(pkt.position, np.float64) - self.position) ** 2).sum()) > self.comm_radius_m ** 2:
+            self.dropped["out_of_range"] += 1
+            return []
+        if pkt.mode != MODE_DELAYED:
+            self.dropped["wrong_mode"] += 1
+            return []
+        feats = np.asarray(pkt.features, np.float32).reshape(-1)
+        if feats.shape != (self.width,) or not np.isfinite(feats).all() or pkt.degree < 1:
+            self.dropped["malformed"] += 1
+            return []
+        if pkt.sender in self._inbox or self.done:
+            self.dropped["late" if self.done and pkt.sender not in self._inbox else "duplicate"] += 1
+            return []
+        self._inbox[pkt.sender] = (unpack_delayed(self.net, feats), int(pkt.degree))
+        return self._finish() if self._started else []
+
+    def missing(self) -> list[int]:
+        return [j for j in self.neighbours if j not in self._inbox]
+
+    def give_up_round(self) -> list[Packet]:
+        if not self.done:
+            self.missing_links.update(self.missing())
+            self._gave_up = True
+        return self._finish()
 

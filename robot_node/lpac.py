@@ -115,6 +115,59 @@ def staged_forward(net: LpacNet, images: torch.Tensor, adjacency: np.ndarray) ->
     return torch.stack([net.action(xi) for xi in x])
 
 
+def delayed_forward(net: LpacNet, images: torch.Tensor, adjacency: torch.Tensor, previous: list | None = None):
+    """The delayed graph filter (batched): one exchange per step instead of L x K rounds.
+
+    Hop k+1 of layer l at step t is S(t) applied to hop k of layer l at step t-1:
+    Y_{l,k+1}(t) = S(t) Y_{l,k}(t-1), with Y_{l,0}(t) = X_l(t) and Y(-1) = 0.  ``previous`` is what
+    every robot sent at t-1 (per layer a (K, N, width) tensor), None at the first step.  Returns the
+    normalised actions (N, 2) and what every robot sends now (the same structure).
+    """
+    shift = shift_operator(adjacency)
+    x = net.perception(images)
+    sent = []
+    for l, layer in enumerate(net.gnn):
+        hops = [x] + [shift @ previous[l][k] if previous is not None else torch.zeros_like(x)
+                      for k in range(layer.hops)]
+        sent.append(torch.stack(hops[:-1]))
+        x = torch.relu(layer.combine(hops))
+    return net.action(x), sent
+
+
+def delayed_robot_step(net: LpacNet, x0: torch.Tensor, degree: int, received: list[tuple[list, int]]):
+    """One robot's delayed graph filter: its perception x0 and its neighbours' packets of this step.
+
+    ``received``: per neighbour (ascending sender), (its previous-step hop values per layer, (K, width)
+    each; its degree now).  Equals the robot's row of ``delayed_forward``.  Returns (normalised action,
+    what it sends: per layer its hop values 0..K-1, (K, width)).
+    """
+    x, sent = x0, []
+    for l, layer in enumerate(net.gnn):
+        hops = [x] + [neighbour_sum(x, degree, [(vals[l][k], d) for vals, d in received]) for k in range(layer.hops)]
+        sent.append(torch.stack(hops[:-1]))
+        x = torch.relu(layer.combine(hops))
+    return net.action(x), sent
+
+
+def pack_delayed(sent: list[torch.Tensor]) -> np.ndarray:
+    """A delayed packet's float32 features: every layer's (K, width) hop values, flattened in order."""
+    return torch.cat([v.reshape(-1) for v in sent]).numpy().astype(np.float32)
+
+
+def unpack_delayed(net: LpacNet, features: np.ndarray) -> list[torch.Tensor]:
+    """Inverse of ``pack_delayed``; ValueError if the length does not fit this network."""
+    shapes = [(g.hops, g.taps[0].in_features) for g in net.gnn]
+    size = sum(k * w for k, w in shapes)
+    flat = np.asarray(features, np.float32).reshape(-1)
+    if flat.size != size:
+        raise ValueError(f"delayed GNN packet has {flat.size} features, this network needs {size}")
+    out, at = [], 0
+    for k, w in shapes:
+        out.append(torch.from_numpy(flat[at:at + k * w].copy()).reshape(k, w))
+        at += k * w
+    return out
+
+
 def neighbour_sum(like: torch.Tensor, own_degree: int, received: list[tuple[torch.Tensor, int]]) -> torch.Tensor:
     """One hop at one robot: sum_j y_j / sqrt(deg_i deg_j) over the packets it received."""
     out = torch.zeros_like(like)
@@ -186,6 +239,14 @@ class LpacPolicy:
         x = torch.from_numpy(np.asarray(inputs, np.float32))[None]
         a = torch.from_numpy(np.asarray(adjacency, bool))[None]
         return self._to_velocity(self.net(x, a)[0])
+
+    @torch.no_grad()
+    def act_delayed(self, inputs: np.ndarray, adjacency: np.ndarray, previous: list | None = None):
+        """Velocities (N, 2) of the delayed graph filter, and what each robot sends (``delayed_forward``)."""
+        x = torch.from_numpy(np.asarray(inputs, np.float32))
+        a = torch.from_numpy(np.asarray(adjacency, bool))
+        out, sent = delayed_forward(self.net, x, a, previous)
+        return self._to_velocity(out), sent
 
     @torch.no_grad()
     def act_staged(self, inputs: np.ndarray, adjacency: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ from world_sim.config import Config
 from .controllers import CONTROLLERS, CvtController, SwarmView
 from .perception import swarm_inputs
 
-CONTROLLER_NAMES = CONTROLLERS + ("lpac",)
+CONTROLLER_NAMES = CONTROLLERS + ("lpac", "lpac_delayed")
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "lpac_cpu.pt"
 
 
@@ -26,9 +26,26 @@ class LpacController:
         return self.policy.act_batched(inputs, view.adjacency)
 
 
+class DelayedLpacController(LpacController):
+    """LPAC with the delayed graph filter: each robot uses its neighbours' hop values of the previous
+    step (one packet per step, what robot_node runs with --gnn delayed).  Holds that state: one
+    instance per episode."""
+
+    def __init__(self, cfg: Config, model_path: str | Path | None = None):
+        super().__init__(cfg, model_path)
+        self.previous = None
+
+    def __call__(self, view: SwarmView, cfg: Config) -> np.ndarray:
+        inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
+        velocity, self.previous = self.policy.act_delayed(inputs, view.adjacency, self.previous)
+        return velocity
+
+
 def make_controller(name: str, cfg: Config, model_path: str | Path | None = None):
     if name == "lpac":
         return LpacController(cfg, model_path)
+    if name == "lpac_delayed":
+        return DelayedLpacController(cfg, model_path)
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLER_NAMES)})")
     return CvtController(name)

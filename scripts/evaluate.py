@@ -204,6 +204,8 @@ def main():
         if "lpac" in controllers and "ccvt" in controllers:
             rel = final["lpac"] / final["ccvt"]
             head |= {"lpac_over_ccvt": f"{rel.mean():.3f}", "lpac_beats_ccvt_pct": f"{100 * (rel < 1).mean():.1f}"}
+        if "lpac" in controllers and "lpac_delayed" in controllers:       # what the delayed GNN costs
+            head["lpac_delayed_over_lpac"] = f"{(final['lpac_delayed'] / final['lpac']).mean():.3f}"
     else:
         rows = [r for mu in mus for r in constrained_rows(load(out, envs, controllers, mu), controllers, mu)]
         table = write_table(rows, out / "table.md", out / "table.csv")

@@ -47,7 +47,7 @@ from scripts.ros_env import ros_environment, shm_clean  # noqa: E402
 from world_sim.config import ConfigError, dump_toml, load_config  # noqa: E402
 
 NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordinator.node",
-                "robot": "robot_node.node"}
+                "robot": "robot_node.node", "standin": "world_sim.standin_node"}
 
 
 class LaunchError(RuntimeError):
@@ -72,6 +72,29 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-timeout-s", type=float, default=300.0, help="give up when step 0 has not come by then")
     ap.add_argument("--trace-inputs", action="store_true", help="robots log their LPAC input images (tests)")
     ap.add_argument("--no-progress", action="store_true")
+    g = ap.add_argument_group("GNN exchange")
+    g.add_argument("--gnn", default="exact", choices=("exact", "delayed"),
+                   help="exact: L x K rounds per step; delayed: one packet of last step's hop values per step")
+    g.add_argument("--packet-timeout-s", type=float, default=None,
+                   help="a GNN round waits this long for a packet, then goes on without that link "
+                        "(default: a quarter of --step-timeout-s)")
+    g.add_argument("--gnn-loss", type=float, default=0.0, help="inject this GNN packet loss at every sender (0..1)")
+    g.add_argument("--loss-seed", type=int, default=0)
+    f = ap.add_argument_group("faults and real robots")
+    f.add_argument("--respawn", action="store_true",
+                   help="restart a robot or the dual coordinator that dies (as `python -m`; up to --respawn-max)")
+    f.add_argument("--respawn-max", type=int, default=3)
+    f.add_argument("--dual-wait-s", type=float, default=None,
+                   help="lockstep robots wait this long for a due dual update, then keep the last weights "
+                        "(default: a quarter of --step-timeout-s)")
+    f.add_argument("--external", default="", help="comma-separated robots driven by their own driver (real robots): "
+                                                  "world_sim reads their /<ns>/pose instead of integrating them")
+    f.add_argument("--no-standin", action="store_true",
+                   help="do not start stand-in drivers for --external robots (the real ones publish)")
+    f.add_argument("--external-timeout-s", type=float, default=2.0, help="an external robot silent this long is dead")
+    f.add_argument("--standin-latency-s", type=float, default=0.05)
+    f.add_argument("--standin-noise-m", type=float, default=0.0)
+    f.add_argument("--standin-cmd-timeout-s", type=float, default=1.0)
     return ap
 
 
@@ -91,6 +114,8 @@ class Child:
     popen: subprocess.Popen | None = None
     returncode: int | None = None
     killed: bool = False
+    kind: str = ""                 # key of NODE_MODULES
+    index: int | None = None       # robot index
 
     def poll(self) -> int | None:
         if self.returncode is not None:
@@ -107,9 +132,10 @@ class Child:
 @dataclass
 class Stack:
     children: list = field(default_factory=list)
+    retired: list = field(default_factory=list)     # processes that died and were restarted
 
     def alive(self):
-        return [c for c in self.children if c.poll() is None]
+        return [c for c in self.children + self.retired if c.poll() is None]
 
     def stop(self, grace_s: float = 10.0) -> dict:
         """SIGTERM every child by PID, wait up to grace_s, SIGKILL the rest; never by name."""
@@ -130,7 +156,9 @@ class Stack:
         deadline = time.monotonic() + 10.0
         while self.alive() and time.monotonic() < deadline:
             time.sleep(0.05)
-        return {c.name: {"pid": c.pid, "returncode": c.returncode, "killed": c.killed} for c in self.children}
+        exits = {f"{c.name}#{k}": {"pid": c.pid, "returncode": c.returncode, "killed": c.killed}
+                 for k, c in enumerate(c for c in self.retired)}
+        return exits | {c.name: {"pid": c.pid, "returncode": c.returncode, "killed": c.killed} for c in self.children}
 
 
 def _node_argv(kind: str, i: int | None, args, cfg_path: Path, out: Path) -> list[str]:
@@ -140,13 +168,28 @@ def _node_argv(kind: str, i: int | None, args, cfg_path: Path, out: Path) -> lis
                          "--step-timeout-s", str(args.step_timeout_s)]
         if args.realtime:
             argv += ["--realtime"] + (["--rate-hz", str(args.rate_hz)] if args.rate_hz else [])
+        if args.external_robots:
+            argv += ["--external", ",".join(map(str, args.external_robots)),
+                     "--external-timeout-s", str(args.external_timeout_s)]
         return argv
     if kind == "dual_coordinator":
-        return common
+        return common + ["--state-file", str(out / "dual_state.json")]
+    if kind == "standin":
+        return common + ["--robot", str(i), "--latency-s", str(args.standin_latency_s), "--pose-noise-m",
+                         str(args.standin_noise_m), "--cmd-timeout-s", str(args.standin_cmd_timeout_s),
+                         "--cmd-vel-type", args.cmd_vel_type, "--seed", str(i)]
     # A robot gives up on a silent peer (beacon or GNN round) well before world_sim gives up on the
     # robot, so one dead robot cannot get its waiting neighbours marked dead too.
     argv = common + ["--robot", str(i), "--controller", args.controller, "--run-dir", str(out),
-                     "--cmd-vel-type", args.cmd_vel_type, "--round-timeout-s", str(args.step_timeout_s / 4)]
+                     "--cmd-vel-type", args.cmd_vel_type, "--round-timeout-s", str(args.step_timeout_s / 4),
+                     "--gnn", args.gnn, "--gnn-loss", str(args.gnn_loss), "--loss-seed", str(args.loss_seed)]
+    if args.packet_timeout_s:
+        argv += ["--packet-timeout-s", str(args.packet_timeout_s)]
+    if args.dual_wait_s:
+        argv += ["--dual-wait-s", str(args.dual_wait_s)]
+    if i in args.external_robots:
+        argv += ["--external-pose"]
+
     if args.model:
         argv += ["--model", str(args.model)]
     if args.realtime:
@@ -310,13 +353,27 @@ def launch(args) -> dict:
     if args.robots < 1:
         raise LaunchError(f"--robots must be >= 1, got {args.robots}")
     try:
+        args.external_robots = sorted({int(x) for x in args.external.split(",") if x.strip()})
+    except ValueError:
+        raise LaunchError(f"--external must be comma-separated robot indices, got {args.external!r}") from None
+    bad = [i for i in args.external_robots if not 0 <= i < args.robots]
+    if bad:
+        raise LaunchError(f"--external robots {bad} not in 0..{args.robots - 1}")
+    if not 0.0 <= args.gnn_loss < 1.0:
+        raise LaunchError(f"--gnn-loss must be in [0, 1), got {args.gnn_loss}")
+    for name in ("packet_timeout_s", "dual_wait_s"):
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            raise LaunchError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    try:
         env = ros_environment()
     except FileNotFoundError as exc:
         raise LaunchError(f"refusing to start: {exc} (DDS would fall back to multicast on every interface)") from exc
     os.environ.update(env)           # the launcher's own node and forked children read these at rclpy.init
     out = Path(args.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
-    for stale in list(out.glob("robot_*.trace.jsonl")) + list(out.glob("logs/*.log")):
+    for stale in list(out.glob("robot_*.trace.jsonl")) + list(out.glob("logs/*.log")) + \
+            list(out.glob("dual_state.json")):
         stale.unlink()
     cfg_path = out / "config.toml"
     cfg_path.write_text(dump_toml(cfg))
@@ -345,8 +402,29 @@ def launch(args) -> dict:
     recorder = None
     summary = {"robots": args.robots, "steps": args.steps, "controller": args.controller,
                "formulation": args.formulation, "spawn": args.spawn, "domain_id": int(env["ROS_DOMAIN_ID"]),
-               "lockstep": not args.realtime}
+               "lockstep": not args.realtime, "gnn": args.gnn, "gnn_loss": args.gnn_loss,
+               "external": args.external_robots, "respawned": {}, "stop_reason": "running", "rows_written": 0}
     bar = None
+    all_pids: dict = {}
+
+    def spawn(name: str, kind: str, i, fork: bool) -> Child:
+        argv = _node_argv(kind, i, args, cfg_path, out)
+        log = out / "logs" / f"{name}.log"
+        if fork:
+            child = Child(name, _fork_child(name, NODE_MODULES[kind], argv, log), log)
+        else:
+            if log.exists():        # a restarted process keeps the log of the one before it
+                log = log.with_name(f"{name}.restart{len(summary['respawned'].get(name, []))}.log")
+            p = _exec_child(NODE_MODULES[kind], argv, log, env)
+            child = Child(name, p.pid, log, popen=p)
+        child.kind, child.index = kind, i
+        earlier = [k for k in all_pids if k == name or k.startswith(name + "#")]
+        if name in all_pids:
+            all_pids[f"{name}#{len(earlier) - 1}"] = all_pids[name]
+        all_pids[name] = child.pid
+        (out / "pids.json").write_text(json.dumps(all_pids, indent=2))
+        return child
+
     try:
         if args.spawn == "fork":
             import rclpy  # noqa: F401 - imported once here, shared by every forked node
@@ -356,16 +434,11 @@ def launch(args) -> dict:
         t_spawn = time.monotonic()
         procs = [("world_sim", "world_sim", None), ("dual_coordinator", "dual_coordinator", None)] + \
                 [(f"robot_{i}", "robot", i) for i in range(args.robots)]
+        if not args.no_standin:
+            procs += [(f"standin_{i}", "standin", i) for i in args.external_robots]
         for name, kind, i in procs:
-            argv = _node_argv(kind, i, args, cfg_path, out)
-            log = out / "logs" / f"{name}.log"
-            if args.spawn == "fork":
-                stack.children.append(Child(name, _fork_child(name, NODE_MODULES[kind], argv, log), log))
-            else:
-                p = _exec_child(NODE_MODULES[kind], argv, log, env)
-                stack.children.append(Child(name, p.pid, log, popen=p))
+            stack.children.append(spawn(name, kind, i, args.spawn == "fork"))
         summary["spawn_s"] = time.monotonic() - t_spawn
-        (out / "pids.json").write_text(json.dumps({c.name: c.pid for c in stack.children}, indent=2))
 
         meta = {"controller": args.controller, "seed": cfg.episode.seed, "runner": "ros", "config": cfg.to_dict()}
         recorder = Recorder(cfg, out, meta)
@@ -386,13 +459,28 @@ def launch(args) -> dict:
                     bar.update((rows_now - 1) - bar.n)
                     bar.set_postfix(max_cost=f"{recorder.last_costs.max():.3f}")
                 rows, last_progress = rows_now, now
-            for c in stack.children[2:]:
-                if c.poll() is not None and c.name not in reported:
+            summary["rows_written"] = rows
+            for k, c in enumerate(stack.children):
+                if c.name == "world_sim" or c.poll() is None:
+                    continue
+                step = max(rows - 1, 0)
+                done = len(summary["respawned"].get(c.name, []))
+                if args.respawn and done < args.respawn_max:
+                    # forking is unsafe once this process runs rclpy (the recorder): exec a fresh one
+                    summary["respawned"].setdefault(c.name, []).append(step)
+                    stack.children[k] = spawn(c.name, c.kind, c.index, fork=False)
+                    stack.retired.append(c)
+                    msg = (f"launch_swarm: {c.name} (pid {c.pid}) exited with code {c.returncode} at step {step}; "
+                           f"restarted as pid {stack.children[k].pid} ({done + 1}/{args.respawn_max})")
+                elif c.name not in reported and c.name != "dual_coordinator":
                     reported.add(c.name)
                     msg = (f"launch_swarm: warning: {c.name} (pid {c.pid}) exited with code {c.returncode} at "
-                           f"step {max(rows - 1, 0)}; world_sim marks it dead after --step-timeout-s; see {c.log}")
-                    (bar.write(msg, file=sys.stderr) if bar is not None else print(msg, file=sys.stderr))
-            core_dead = [c for c in stack.children[:2] if c.poll() is not None]
+                           f"step {step}; world_sim marks it dead after --step-timeout-s; see {c.log}")
+                else:
+                    continue
+                (bar.write(msg, file=sys.stderr) if bar is not None else print(msg, file=sys.stderr))
+            core_dead = [c for c in stack.children if c.poll() is not None
+                         and (c.name == "world_sim" or (c.name == "dual_coordinator" and not args.respawn))]
             if core_dead:
                 c = core_dead[0]
                 raise LaunchError(f"{c.name} (pid {c.pid}) exited with code {c.returncode} at step "
@@ -415,11 +503,19 @@ def launch(args) -> dict:
         summary["memory_kib"] = {c.name: memory_kib(c.pid) for c in stack.children}
         summary["final_max_cost"] = float(recorder.last_costs.max())
         summary["dead_robots"] = [c.name for c in stack.children[2:] if c.poll() is not None]
+        summary["stop_reason"] = "completed"
+    except KeyboardInterrupt:
+        summary["stop_reason"] = "interrupted (SIGINT or SIGTERM to the launcher)"
+        raise
+    except BaseException as exc:
+        summary["stop_reason"] = f"error: {exc}"
+        raise
     finally:
         if bar is not None:
             bar.close()
         if recorder is not None:
             recorder.close()
+        summary["rows_written"] = recorder.next_row if recorder is not None else 0
         exits = stack.stop()
         summary["exits"] = exits
         killed = [n for n, e in exits.items() if e["killed"]]

@@ -79,3 +79,32 @@ def test_constrained_state_with_objective_field():
     np.testing.assert_allclose(dual.field_weights(), [1.0, 0.7, 0.1])
     with pytest.raises(ValueError, match="needs 2 thresholds"):
         DualState(cfg, 3)
+
+
+@pytest.mark.parametrize("formulation", ["fair", "constrained"])
+def test_resumed_state_continues_like_an_uninterrupted_run(formulation):
+    """A coordinator restarted from its last published update (lambda, index, slack) and fed the later
+    costs gives the updates of a run that never stopped."""
+    cfg = Config().replace(**{"dual.period_steps": 5, "dual.formulation": formulation})
+    rng = np.random.default_rng(0)
+    costs = rng.uniform(0.2, 1.5, size=(31, 4))
+    thresholds = np.array([0.5, 0.6, 0.7, 0.8]) if formulation == "constrained" else None
+    ref = DualState(cfg, 4, thresholds)
+    lams = {}
+    for t in range(1, 31):
+        if ref.observe(t, costs[t]):
+            lams[t] = ref.lam.copy()
+    first = DualState(cfg, 4, thresholds)
+    published = None
+    for t in range(1, 13):              # killed at step 12; its last update was at step 10
+        if first.observe(t, costs[t]):
+            published = (first.lam.copy(), first.updates, first.slack.copy())
+    again = DualState(cfg, 4, thresholds)
+    again.resume(*published)
+    assert again.updates == 2
+    for t in range(11, 31):
+        if again.observe(t, costs[t]):
+            np.testing.assert_array_equal(again.lam, lams[t])
+    np.testing.assert_array_equal(again.lam, ref.lam)
+    with pytest.raises(ValueError, match="resumed lambda"):
+        again.resume(np.array([np.nan] * len(ref.lam)), 1, ref.slack)

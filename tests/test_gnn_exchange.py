@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from robot_node.gnn_exchange import (GnnExchange, Packet, neighbour_set, subscription_targets,
-                                     weights_for_step)
-from robot_node.lpac import LpacPolicy, staged_forward
+from robot_node.gnn_exchange import (MODE_DELAYED, DelayedExchange, GnnExchange, Packet, neighbour_set,
+                                     subscription_targets, weights_for_step)
+from robot_node.lpac import LpacPolicy, delayed_forward, staged_forward
 from world_sim.config import load_config
 from world_sim.world import comm_adjacency
 
@@ -147,3 +147,71 @@ def test_weights_for_step():
     ups[2] = (20, w2)
     assert weights_for_step(ups, 25, 10) is w2
     assert weights_for_step({}, 0, 10) is None
+
+
+def test_lost_packet_round_proceeds_with_the_links_that_arrived():
+    """A round given up on (lost packet) sums only what arrived; the late packet is then dropped."""
+    policy, _, _ = _swarm()
+    width = CFG.model.cnn_feature_dim
+    own, near = np.array([100.0, 100.0]), np.array([150.0, 100.0])
+    e = GnnExchange(policy.net, 0, 3, own, [1, 2], torch.zeros(width), 96.0)
+    e.start()
+    ones = np.ones(width, np.float32)
+    assert e.receive(Packet(1, 3, 0, 0, 1, near, ones)) == []
+    out = e.give_up_round()                  # robot 2's packet of round (0, 0) was lost
+    assert [(p.layer, p.hop) for p in out] == [(0, 1)]
+    np.testing.assert_array_equal(out[0].features, (ones / np.sqrt(2 * 1)).astype(np.float32))
+    assert e.missing_links == {2: 1}
+    assert e.receive(Packet(2, 3, 0, 0, 2, near, ones)) == [] and e.dropped["late"] == 1
+    # the next round still waits for both
+    assert e.receive(Packet(1, 3, 0, 1, 1, near, ones)) == [] and e.missing() == [2]
+
+
+def test_delayed_exchange_equals_batched_over_steps():
+    """Each robot's DelayedExchange (one packet per neighbour per step) equals delayed_forward."""
+    policy, pos, images = _swarm(2)
+    net = policy.net
+    rng = np.random.default_rng(4)
+    previous_batched, previous = None, [None] * 7
+    r_c = CFG.comm.comm_radius_m
+    for step in range(3):
+        p = pos + rng.uniform(-3, 3, size=pos.shape)
+        adj = comm_adjacency(p, r_c)
+        imgs = images + rng.normal(scale=0.1, size=images.shape).astype(np.float32)
+        with torch.no_grad():
+            batched, previous_batched = delayed_forward(net, torch.from_numpy(imgs), torch.from_numpy(adj),
+                                                        previous_batched)
+            positions = {i: p[i] for i in range(7)}
+            ex = [DelayedExchange(net, i, step, p[i], neighbour_set(i, p[i], positions, r_c),
+                                  net.perception(torch.from_numpy(imgs[i:i + 1]))[0], r_c, previous[i])
+                  for i in range(7)]
+        sent = {i: e.start() for i, e in enumerate(ex)}
+        assert all(pk.mode == MODE_DELAYED for pks in sent.values() for pk in pks)
+        assert sent[6] == [] and ex[6].done                    # isolated: nothing to send or wait for
+        for i, pks in sorted(sent.items(), reverse=True):
+            for pk in pks:
+                for j in ex[i].neighbours:
+                    ex[j].receive(pk)
+        assert all(e.done for e in ex)
+        with torch.no_grad():
+            torch.testing.assert_close(torch.stack([e.action() for e in ex]), batched, atol=1e-5, rtol=0)
+        previous = [e.sent for e in ex]
+        assert ex[0].receive(sent[1][0]) == [] and ex[0].dropped["duplicate"] == 1
+
+
+def test_delayed_exchange_checks_packets_and_gives_up():
+    policy, _, _ = _swarm()
+    net = policy.net
+    own, near = np.array([100.0, 100.0]), np.array([150.0, 100.0])
+    e = DelayedExchange(net, 0, 4, own, [1, 2], torch.zeros(CFG.model.cnn_feature_dim), 96.0)
+    assert len(e.start()) == 1 and not e.done
+    good = np.zeros(e.width, np.float32)
+    assert e.receive(Packet(1, 4, 0, 0, 1, near, good[:10], MODE_DELAYED)) == []          # wrong length
+    bad = good.copy()
+    bad[3] = np.nan
+    assert e.receive(Packet(1, 4, 0, 0, 1, near, bad, MODE_DELAYED)) == []                # NaN
+    assert e.receive(Packet(1, 4, 0, 0, 1, near, good)) == []                             # exact-mode packet
+    assert dict(e.dropped) == {"malformed": 2, "wrong_mode": 1}
+    assert e.receive(Packet(1, 4, 0, 0, 1, near, good, MODE_DELAYED)) == [] and e.missing() == [2]
+    e.give_up_round()
+    assert e.done and e.used == 1 and e.missing_links == {2: 1}

@@ -72,3 +72,22 @@ def test_stamp_round_trip(dt):
         assert step_from_stamp(sec, ns, dt) == step
     with pytest.raises(LockstepError, match="is not a multiple of dt"):
         step_from_stamp(0, 250_000_000, 0.5) if dt == 0.5 else step_from_stamp(0, 12_345, dt)
+
+
+def test_a_dead_robot_that_restarts_is_live_again_from_the_next_step():
+    ls = Lockstep(3, timeout_s=1.0)
+    ls.begin(0, now=0.0)
+    ls.report(0, 0, [1.0, 0.0])
+    ls.report(2, 0, [0.0, 1.0])
+    assert ls.expire(now=1.0) == [1]
+    assert not ls.revive(0)                       # not dead
+    ls.begin(1, now=1.0)
+    assert ls.revive(1) and not ls.revive(1)
+    assert ls.missing() == [0, 2]                 # its command for the open step is not awaited
+    ls.report(0, 1, [0.0, 0.0])
+    ls.report(2, 1, [0.0, 0.0])
+    assert ls.complete()
+    ls.begin(2, now=2.0)
+    assert ls.live.all() and ls.missing() == [0, 1, 2] and ls.revived == {1: [2]}
+    with pytest.raises(LockstepError, match="revive robot 5"):
+        ls.revive(5)

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from robot_node.lpac import CheckpointError, LpacNet, LpacPolicy, shift_operator, staged_forward
+from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step, pack_delayed,
+                             shift_operator, staged_forward, unpack_delayed)
 from robot_node.perception import area_downsample, dihedral, neighbour_channels, perception_input
 from robot_node.registry import DEFAULT_MODEL
 from world_sim.config import Config
@@ -30,6 +31,54 @@ def test_staged_equals_batched(n):
         batched = net(x[None], torch.from_numpy(adj)[None])[0]
         staged = staged_forward(net, x, adj)
     torch.testing.assert_close(staged, batched, atol=1e-5, rtol=1e-5)
+
+
+def test_delayed_per_robot_equals_batched_as_the_graph_changes():
+    """The delayed filter run robot by robot (one packet of last step's hop values per neighbour, packed
+    and unpacked as on the wire) equals the batched delayed_forward, step after step."""
+    torch.manual_seed(2)
+    cfg = Config()
+    net = LpacNet(cfg.model, 16).eval()
+    rng = np.random.default_rng(5)
+    n = 7
+    previous, sent_by = None, None
+    with torch.no_grad():
+        for t in range(4):
+            x = torch.from_numpy(rng.normal(size=(n, 4, 16, 16)).astype(np.float32))
+            adj = random_graph(rng, n, p=0.5)
+            batched, previous = delayed_forward(net, x, torch.from_numpy(adj), previous)
+            deg = adj.sum(1)
+            outs, sent = [], []
+            for i in range(n):
+                received = [(unpack_delayed(net, sent_by[j]) if sent_by is not None else
+                             [torch.zeros(g.hops, g.taps[0].in_features) for g in net.gnn], int(deg[j]))
+                            for j in np.flatnonzero(adj[i])]
+                a, s = delayed_robot_step(net, net.perception(x[i:i + 1])[0], int(deg[i]), received)
+                outs.append(a)
+                sent.append(pack_delayed(s))
+            sent_by = sent
+            torch.testing.assert_close(torch.stack(outs), batched, atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="delayed GNN packet has 3 features"):
+        unpack_delayed(net, np.zeros(3, np.float32))
+
+
+def test_delayed_filter_reaches_the_exact_one_on_a_static_scene():
+    """Constant inputs on a fixed graph: after L x K steps every delayed hop value is the exact one."""
+    torch.manual_seed(3)
+    cfg = Config()
+    net = LpacNet(cfg.model, 16).eval()
+    rng = np.random.default_rng(6)
+    x = torch.from_numpy(rng.normal(size=(8, 4, 16, 16)).astype(np.float32))
+    adj = torch.from_numpy(random_graph(rng, 8, p=0.5))
+    rounds = cfg.model.gnn_layers * cfg.model.gnn_hops
+    with torch.no_grad():
+        exact = net(x[None], adj[None])[0]
+        previous = None
+        for t in range(rounds + 1):
+            delayed, previous = delayed_forward(net, x, adj, previous)
+            if t == 0:
+                assert (delayed - exact).abs().max() > 1e-3      # not exact before the values travel
+    torch.testing.assert_close(delayed, exact, atol=1e-5, rtol=1e-5)
 
 
 def test_batched_graphs_are_independent():

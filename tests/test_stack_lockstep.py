@@ -9,7 +9,6 @@
 - process hygiene: every PID gone and no /dev/shm/fastrtps_* left after a run, also after Ctrl-C;
   the launcher refuses to start without the loopback profile.
 """
-import glob
 import json
 import os
 import signal
@@ -21,85 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
+from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _launch, _shm, _traces  # noqa: F401
 from scripts import ros_env  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
-
-SMALL = """
-[world]
-size_m = 256.0
-[sensing]
-local_map_px = 128
-cnn_map_px = 16
-[comm]
-comm_radius_m = 96.0
-[dual]
-period_steps = 10
-[episode]
-seed = {seed}
-"""
-N, STEPS = 6, 30
-
-
-def _shm():
-    return set(glob.glob("/dev/shm/fastrtps_*"))
-
-
-def _alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # a zombie is dead for our purpose (its parent reaps it); read its state
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except OSError:
-        return False
-
-
-def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), timeout=240, background=False, robots=N):
-    """Run scripts/launch_swarm.py in a domain of its own (claimed here, held for the run)."""
-    domain = ros_env.free_domain_id()
-    env = ros_env.ros_environment(domain)
-    cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(robots), "--steps", str(steps),
-           "--controller", controller, "--formulation", "fair", "--out", str(out), "--config", str(config),
-           "--no-progress", *extra]
-    if background:
-        return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True), domain
-    try:
-        r = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=timeout)
-    finally:
-        domain.release()
-    assert r.returncode == 0, f"launcher failed ({r.returncode}):\n{r.stdout}\n{r.stderr}\n" + "".join(
-        f"--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted((out / "logs").glob("*.log")))
-    return r
-
-
-def _check_hygiene(out: Path, shm_before: set, robots=N):
-    pids = json.loads((out / "pids.json").read_text())
-    assert len(pids) == robots + 2
-    alive = [name for name, pid in pids.items() if _alive(pid)]
-    assert not alive, f"processes left running: {alive}"
-    summary = json.loads((out / "launch_summary.json").read_text())
-    assert summary["killed"] == [], f"had to SIGKILL {summary['killed']}"
-    # 0, or work done but the DDS teardown hung and the node's watchdog ended it (known upstream
-    # EventsExecutor issue, listed as teardown_hung; the launcher then cleans the shared memory)
-    bad = {n: e for n, e in summary["exits"].items() if e["returncode"] != 0 and n not in summary["teardown_hung"]}
-    assert not bad, bad
-    assert _shm() - shm_before == set(), "Fast DDS shared-memory files left behind"
-    return summary
-
-
-def _traces(out: Path):
-    tr = {}
-    for i in range(N):
-        lines = [json.loads(x) for x in (out / f"robot_{i}.trace.jsonl").read_text().splitlines()]
-        tr[i] = {r["step"]: r for r in lines if not r.get("final")}
-    return tr
 
 
 def _check_subscriptions(tr, positions, r_c, margin, steps):

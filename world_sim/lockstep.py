@@ -41,7 +41,9 @@ class Lockstep:
     deadline: float = field(init=False, default=float("inf"))
     died: dict = field(init=False, default_factory=dict)      # robot -> step at which it was marked dead
     late: int = field(init=False, default=0)                  # commands that arrived for a closed step
+    revived: dict = field(init=False, default_factory=dict)   # robot -> steps at which it came back
     _commands: dict = field(init=False, default_factory=dict)
+    _revive: set = field(init=False, default_factory=set)
 
     def __post_init__(self):
         if not isinstance(self.num_robots, (int, np.integer)) or self.num_robots < 1:
@@ -56,6 +58,10 @@ class Lockstep:
         if step != self.step + 1:
             raise LockstepError(f"step {step} does not follow step {self.step}")
         self.step = step
+        for i in sorted(self._revive):
+            self.live[i] = True
+            self.revived.setdefault(int(i), []).append(step)
+        self._revive.clear()
         timeout = self.first_timeout_s if (step == 0 and self.first_timeout_s is not None) else self.timeout_s
         self.deadline = now + timeout
         self._commands = {}
@@ -97,6 +103,31 @@ class Lockstep:
         if not self.live.any():
             raise LockstepError(f"every robot is dead at step {self.step} (no command within the timeout)")
         return [int(i) for i in dead]
+
+    def kill(self, robot: int, step: int | None = None) -> bool:
+        """Mark a robot dead now (e.g. a real robot whose driver stopped publishing its pose), at
+        ``step`` (default: the open step; real-time callers pass theirs)."""
+        if not 0 <= robot < self.num_robots:
+            raise LockstepError(f"kill robot {robot}: not in 0..{self.num_robots - 1}")
+        if not self.live[robot]:
+            return False
+        self.live[robot] = False
+        self.died[int(robot)] = self.step if step is None else int(step)
+        self._commands.pop(robot, None)
+        if not self.live.any():
+            raise LockstepError(f"every robot is dead at step {self.step}")
+        return True
+
+    def revive(self, robot: int) -> bool:
+        """A dead robot came back (its process restarted): live again from the next ``begin``.
+
+        Returns False if it is not dead.  Its command for the open step is not awaited."""
+        if not 0 <= robot < self.num_robots:
+            raise LockstepError(f"revive robot {robot}: not in 0..{self.num_robots - 1}")
+        if self.live[robot] or robot in self._revive:
+            return False
+        self._revive.add(robot)
+        return True
 
     def velocities(self) -> np.ndarray:
         if not self.complete():

@@ -14,6 +14,13 @@ Lockstep (default): step t+1 starts when every live robot's command for step t a
 timeout marks the missing robots dead (``world_sim.lockstep``).  Real time (--realtime): a timer
 steps at --rate-hz with the latest command of each robot.
 
+External robots (--external 1,3): real robots, or stand-ins (``world_sim.standin_node``). world_sim
+does not integrate them: it reads the pose their driver publishes on /<ns>/pose (any reliability),
+senses and scores them there, and marks one dead when no pose came for --external-timeout-s.  A robot
+marked dead that reports ready again (its process restarted) is live again from the next step.
+Commands with NaN/Inf are rejected, faster than v_max clipped; both are counted per robot and kind
+and logged once.
+
     python -m world_sim.node --config run/config.toml --run-dir run
 """
 from __future__ import annotations
@@ -38,11 +45,14 @@ from .lockstep import Lockstep, LockstepError, stamp_of_step, step_from_stamp
 from .sensing import position_to_pixel, sense
 from .world import integrate
 
+MAX_COMMAND_SPEED_FACTOR = 1.0 + 1e-9     # commands above v_max are clipped (and counted)
+
 
 class WorldSimNode(Node):
     def __init__(self, cfg: Config, run_dir: Path | None = None, lockstep: bool = True,
                  cmd_vel_type: str = "twist_stamped", step_timeout_s: float = 20.0,
-                 first_step_timeout_s: float = 120.0, rate_hz: float | None = None):
+                 first_step_timeout_s: float = 120.0, rate_hz: float | None = None,
+                 external: tuple[int, ...] = (), external_timeout_s: float = 2.0):
         super().__init__("world_sim")
         if cmd_vel_type not in ("twist_stamped", "twist"):
             raise ValueError(f"cmd_vel_type must be 'twist_stamped' or 'twist', got {cmd_vel_type!r}")
@@ -56,6 +66,16 @@ class WorldSimNode(Node):
         self.finished, self.fatal, self.exit_code = False, None, 0
         n = self.n = cfg.robots.num_robots
         self.num_steps = cfg.episode.num_steps
+        bad = [i for i in external if not 0 <= i < n]
+        if bad:
+            raise ValueError(f"external robots {bad} not in 0..{n - 1}")
+        if not external_timeout_s > 0:
+            raise ValueError(f"external_timeout_s must be > 0, got {external_timeout_s!r}")
+        # External (real) robots: not integrated here; their driver publishes /<ns>/pose.
+        self.external = sorted(set(int(i) for i in external))
+        self.external_timeout_s = external_timeout_s
+        self.external_pose: dict[int, tuple[np.ndarray, float]] = {}
+        self.bad_commands: dict = {}           # "robot_<i>:<kind>" -> count
 
         t0 = time.monotonic()
         self.setup = EpisodeSetup.make(cfg)
@@ -73,7 +93,13 @@ class WorldSimNode(Node):
         self.pub_tick = self.create_publisher(StepTick, rc.TICK, latched)
         self.pub_info = self.create_publisher(WorldInfo, rc.WORLD_INFO, latched)
         self.pub_costs = self.create_publisher(CoverageCosts, rc.COSTS, rc.qos(self.num_steps + 1, latched=True))
-        self.pub_pose = [self.create_publisher(PoseStamped, rc.robot_topic(i, "pose"), latched) for i in range(n)]
+        self.pub_pose = [None if i in self.external else
+                         self.create_publisher(PoseStamped, rc.robot_topic(i, "pose"), latched) for i in range(n)]
+        # Best effort matches a driver's reliable or best-effort (sensor-data) pose publisher alike.
+        self.sub_ext = [self.create_subscription(PoseStamped, rc.robot_topic(i, "pose"),
+                                                 rc.guard(self, lambda msg, i=i: self._on_external_pose(i, msg)),
+                                                 rc.sensor_qos())
+                        for i in self.external]
         self.pub_obs = [self.create_publisher(FieldObservation, rc.robot_topic(i, "observation"), latched)
                         for i in range(n)]
         cmd_type = TwistStamped if cmd_vel_type == "twist_stamped" else Twist
@@ -106,11 +132,43 @@ class WorldSimNode(Node):
 
     def _on_status(self, msg: RobotStatus):
         if msg.ready and 0 <= msg.robot_id < self.n:
-            self.ready_robots.add(int(msg.robot_id))
+            i = int(msg.robot_id)
+            self.ready_robots.add(i)
+            if self.started and not self.book.live[i] and self._external_fresh(i):
+                # A robot process restarted: live again from the next step (its maps start empty).
+                if self.lockstep_mode:
+                    self.book.revive(i)
+                else:
+                    self.book.live[i] = True
+                    self.book.revived.setdefault(i, []).append(self.step + 1)
+                self.get_logger().warning(f"robot {i} is back (ready again); live from step {self.step + 1}")
+
+    def _external_fresh(self, i: int) -> bool:
+        if i not in self.external:
+            return True
+        return i in self.external_pose and time.monotonic() - self.external_pose[i][1] <= self.external_timeout_s
+
+    def _on_external_pose(self, i: int, msg: PoseStamped):
+        x, y = msg.pose.position.x, msg.pose.position.y
+        if not (np.isfinite(x) and np.isfinite(y)):
+            self._bad_command(i, "non_finite_pose", f"pose ({x}, {y})")
+            return
+        size = self.cfg.world.size_m
+        if not (0.0 <= x <= size and 0.0 <= y <= size):
+            self._bad_command(i, "pose_outside_world", f"pose ({x}, {y}) m clipped into [0, {size}] m")
+        p = np.clip(np.array([x, y], np.float64), 0.0, size)
+        self.external_pose[i] = (p, time.monotonic())
+
+    def _bad_command(self, robot: int, kind: str, detail: str):
+        key = f"{rc.ns(robot)}:{kind}"
+        self.bad_commands[key] = self.bad_commands.get(key, 0) + 1
+        if self.bad_commands[key] == 1:
+            self.get_logger().error(f"{rc.ns(robot)}: {kind}: {detail} (further ones counted, not logged)")
 
     def _matched(self) -> bool:
         return (all(s.get_publisher_count() >= 1 for s in self.sub_cmd)
-                and all(p.get_subscription_count() >= 1 for p in self.pub_pose + self.pub_obs)
+                and all(p.get_subscription_count() >= 1 for p in self.pub_pose + self.pub_obs if p is not None)
+                and all(i in self.external_pose for i in self.external)
                 and self.pub_tick.get_subscription_count() >= self.n)
 
     def _on_timer(self):
@@ -122,6 +180,13 @@ class WorldSimNode(Node):
                 self.get_logger().info(f"all {self.n} robots ready after {self.discovery_s:.2f} s; starting")
                 self._publish_state()
             return
+        for i in self.external:
+            if self.book.live[i] and not self.finished_episode and not self._external_fresh(i):
+                self.book.kill(i, self.step)
+                self.get_logger().warning(f"external robot {i}: no pose for {self.external_timeout_s} s; marked dead "
+                                          f"at step {self.step}")
+                if self.lockstep_mode:
+                    self._maybe_advance()
         if self.lockstep_mode and not self.finished_episode:
             dead = self.book.expire(now)
             if dead:
@@ -137,6 +202,9 @@ class WorldSimNode(Node):
     def _publish_state(self):
         """Publish the state at self.step; open the step for commands unless it is the last."""
         t, cfg = self.step, self.cfg
+        for i in self.external:           # a real robot is where its driver says it is
+            if i in self.external_pose:
+                self.positions[i] = self.external_pose[i][0]
         sec, nsec = stamp_of_step(t, cfg.dynamics.dt_s)
         clock = Clock()
         clock.clock.sec, clock.clock.nanosec = sec, nsec
@@ -150,6 +218,8 @@ class WorldSimNode(Node):
         pixels = position_to_pixel(self.positions, res, size)
         # Poses first (small): robots start the beacon round on tick + pose while observations go out.
         for i in range(self.n):
+            if self.pub_pose[i] is None:
+                continue
             p = PoseStamped()
             p.header.stamp, p.header.frame_id = clock.clock, "world"
             p.pose.position.x, p.pose.position.y = float(self.positions[i, 0]), float(self.positions[i, 1])
@@ -181,19 +251,30 @@ class WorldSimNode(Node):
     def _on_cmd(self, robot: int, msg):
         if isinstance(msg, TwistStamped):
             v = (msg.twist.linear.x, msg.twist.linear.y)
-            step = step_from_stamp(msg.header.stamp.sec, msg.header.stamp.nanosec, self.cfg.dynamics.dt_s)
+            try:
+                step = step_from_stamp(msg.header.stamp.sec, msg.header.stamp.nanosec, self.cfg.dynamics.dt_s)
+            except LockstepError as exc:
+                self._bad_command(robot, "bad_stamp", str(exc))
+                return
         else:   # plain Twist carries no step: in lockstep it answers the open step
             v, step = (msg.linear.x, msg.linear.y), self.step
+        v = np.asarray(v, np.float64)
+        if not np.isfinite(v).all():
+            self._bad_command(robot, "non_finite_velocity", f"cmd_vel {v.tolist()} rejected")
+            return
+        if np.hypot(*v) > self.cfg.dynamics.max_speed_m_per_s * MAX_COMMAND_SPEED_FACTOR:
+            self._bad_command(robot, "over_speed", f"cmd_vel speed {np.hypot(*v):.6g} m/s clipped to "
+                              f"{self.cfg.dynamics.max_speed_m_per_s} m/s")      # integrate() clips it
         if not self.lockstep_mode:
             if self.book.live[robot]:
-                self._latest_cmd[robot] = np.asarray(v, np.float64)
+                self._latest_cmd[robot] = v
             return
         if not self.started or self.finished_episode:
             return
         try:
             self.book.report(robot, step, v)
         except LockstepError as exc:
-            self.get_logger().error(f"rejected command: {exc}")
+            self._bad_command(robot, "rejected", str(exc))
             return
         self._maybe_advance()
 
@@ -219,6 +300,8 @@ class WorldSimNode(Node):
                    "episode_wall_s": float(self.step_wall[-1] - self.step_wall[0]) if len(self.step_wall) > 1 else 0.0,
                    "step_wall_median_s": float(np.median(wall)) if len(wall) else None,
                    "dead": {str(k): v for k, v in self.book.died.items()}, "late_commands": self.book.late,
+                   "revived": {str(k): v for k, v in self.book.revived.items()}, "external": self.external,
+                   "bad_commands": self.bad_commands,
                    "cost_ref_m2": self.cost_ref}
         (Path(self.run_dir) / "world_sim_summary.json").write_text(json.dumps(summary, indent=2))
 
@@ -232,7 +315,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--cmd-vel-type", default="twist_stamped", choices=("twist_stamped", "twist"))
     ap.add_argument("--step-timeout-s", type=float, default=20.0)
     ap.add_argument("--first-step-timeout-s", type=float, default=120.0)
+    ap.add_argument("--external", default="", help="comma-separated robot indices whose pose comes from their "
+                                                    "own driver on /<ns>/pose (real robots); not integrated here")
+    ap.add_argument("--external-timeout-s", type=float, default=2.0,
+                    help="an external robot whose driver sends no pose this long is marked dead")
     return ap
+
+
+def parse_indices(text: str, name: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ValueError(f"{name} must be comma-separated robot indices, got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -242,7 +336,9 @@ def main(argv: list[str] | None = None) -> int:
     return rc.run_node(lambda: WorldSimNode(cfg, Path(args.run_dir) if args.run_dir else None,
                                             lockstep=not args.realtime, cmd_vel_type=args.cmd_vel_type,
                                             step_timeout_s=args.step_timeout_s,
-                                            first_step_timeout_s=args.first_step_timeout_s, rate_hz=rate),
+                                            first_step_timeout_s=args.first_step_timeout_s, rate_hz=rate,
+                                            external=parse_indices(args.external, "--external"),
+                                            external_timeout_s=args.external_timeout_s),
                        ros_args)
 
 

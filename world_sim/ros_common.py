@@ -49,6 +49,12 @@ def qos(depth: int = 10, latched: bool = False) -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+def sensor_qos(depth: int = 5) -> QoSProfile:
+    """Best effort, volatile: matches both reliable and best-effort publishers (real robots' drivers)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def steady_clock():
     """A steady clock for timers: under use_sim_time a ROS-time timer would wait for /clock forever."""
     from rclpy.clock import Clock, ClockType

@@ -1,10 +1,16 @@
-# One GNN message-passing packet: a robot's features for one layer/hop, sent to in-range neighbours.
-std_msgs/Header header        # stamp = send time; frame_id = world frame
-string sender                 # robot namespace, e.g. robot_3
+# One GNN message-passing packet, sent on /<sender>/gnn to in-range neighbours.
+# MODE_EXACT: one round (layer, hop) of the exact graph filter; features = that hop's value.
+# MODE_DELAYED: the delayed graph filter's one packet per step; features = every layer's hop values
+#   0..K-1 of the sender's previous step, layer after layer, concatenated (layer and hop are 0).
+uint8 MODE_EXACT = 0
+uint8 MODE_DELAYED = 1
+std_msgs/Header header        # stamp = simulation time of the step (step * dt); frame_id = world frame
+string sender                 # robot namespace, e.g. robot_3 (must match the topic's namespace)
 uint32 step                   # simulation/control step index
+uint8 mode                    # MODE_EXACT or MODE_DELAYED
 uint8 layer                   # GNN layer index (0-based)
 uint8 hop                     # graph-filter hop index within the layer (0-based)
-uint16 sender_degree          # number of in-range neighbours of the sender (self not counted)
+uint16 sender_degree          # number of in-range neighbours of the sender at this step (self not counted)
 float64 sender_x_m            # sender position x [m], world frame
 float64 sender_y_m            # sender position y [m], world frame
-float32[] features            # feature vector (unitless), length = layer width
+float32[] features            # feature vector (unitless), length = layer width (exact) or K * sum of widths (delayed)

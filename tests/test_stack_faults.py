@@ -1,0 +1,348 @@
+"""The ROS stack in the field: faults, packet loss, bad input, the delayed GNN and the real-robot swap.
+
+Real processes over real DDS, each run in its own domain (see tests/stack_helpers.py):
+- a GNN with 10% injected packet loss finishes; rounds go on with the links that arrived;
+- the delayed GNN (one packet per step) on the stack equals the in-process delayed filter;
+- a dual_coordinator killed and restarted resumes from its last lambda: the run equals an
+  uninterrupted in-process episode bit for bit;
+- a robot node killed and restarted rejoins with maps rebuilt from fresh observations;
+- malformed, spoofed and out-of-range packets, beacons and commands are dropped, counted per peer,
+  logged once per peer and kind, and change nothing;
+- a bad config or model fails in the launcher before any process starts;
+- an external robot (a stand-in driver on /<ns>/pose and /<ns>/cmd_vel) is read, sensed and scored,
+  and marked dead when its driver stops;
+- no RTPS packet leaves loopback with the repo profile.
+"""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.stack_helpers import N, REPO, SMALL, _alive, _check_hygiene, _launch, _shm, _traces
+from scripts import ros_env
+from world_sim.config import load_config
+
+
+@pytest.fixture(scope="module")
+def small_config(tmp_path_factory):
+    path = tmp_path_factory.mktemp("faults") / "small.toml"
+    path.write_text(SMALL.format(seed=1))
+    return path
+
+
+@pytest.fixture(scope="module")
+def random_model(tmp_path_factory, small_config):
+    """Random LPAC weights whose actions mostly saturate, so that robots move."""
+    import torch
+    from robot_node.lpac import LpacPolicy
+    cfg = load_config(small_config, {"robots.num_robots": N})
+    torch.manual_seed(0)
+    policy = LpacPolicy.new(cfg)
+    policy.net.action_std.fill_(10.0)
+    path = tmp_path_factory.mktemp("model") / "random_lpac.pt"
+    policy.save(path)
+    return path
+
+
+def _rows(out: Path):
+    return [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+
+
+def _wait_rows(proc, out: Path, rows: int, timeout_s: float = 120.0):
+    csv = out / "episode.csv"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv.exists() and len(csv.read_text().splitlines()) > rows:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"the run did not reach {rows} rows: {proc.poll()} {proc.communicate()[1][-3000:]}")
+
+
+def _finish(proc, domain, out: Path, timeout_s: float = 240.0):
+    try:
+        stdout, err = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        domain.release()
+    assert proc.returncode == 0, err[-3000:] + "".join(
+        f"--- {p.name}\n{p.read_text()[-2500:]}" for p in sorted((out / "logs").glob("*.log")))
+    return stdout, err
+
+
+def _in_process(cfg, controller="dcvt", model=None):
+    from robot_node.registry import make_controller
+    from world_sim.episode import Episode, EpisodeSetup
+    return Episode(EpisodeSetup.make(cfg), make_controller(controller, cfg, model)).run()
+
+
+def test_gnn_with_10pct_packet_loss_finishes_with_the_links_that_arrived(tmp_path, small_config, random_model):
+    steps = 8
+    shm_before = _shm()
+    lossless, lossy = tmp_path / "lossless", tmp_path / "lossy"
+    _launch(lossless, small_config, "lpac", steps, extra=["--model", str(random_model)])
+    _launch(lossy, small_config, "lpac", steps, extra=["--model", str(random_model), "--gnn-loss", "0.1",
+                                                       "--loss-seed", "3", "--packet-timeout-s", "0.1"])
+    _check_hygiene(lossy, shm_before)
+    rows = _rows(lossy)
+    assert len(rows) == steps + 1 and all(len(r["live"]) == N for r in rows)   # nobody was marked dead
+    tr = _traces(lossy)
+    final = {i: tr[i][steps - 1] for i in range(N)}
+    injected = sum(r["dropped"].get("injected_loss", 0) for r in final.values())
+    missing = sum(sum(r["missing_links"].values()) for r in final.values())
+    sent = sum(len(tr[i][t]["neighbours"]) > 0 for i in range(N) for t in range(steps)) * 15
+    assert injected > 0 and missing > 0, (injected, missing)
+    assert 0.03 < injected / sent < 0.2, (injected, sent)        # about 10% of the packets sent
+    # a lost packet is a link left out of one round, never a packet used twice or a stalled robot
+    for i in range(N):
+        for t in range(steps):
+            r = tr[i][t]
+            assert r["used_packets"] <= 15 * len(r["neighbours"])
+    a = np.array([r["positions_m"] for r in _rows(lossless)])
+    b = np.array([r["positions_m"] for r in rows])
+    assert np.isfinite(b).all() and not np.array_equal(a, b)
+    print(f"lossless final max cost {max(_rows(lossless)[-1]['costs']):.4f}, 10% loss "
+          f"{max(rows[-1]['costs']):.4f}; {injected} packets lost, {missing} links left out")
+
+
+def test_delayed_gnn_on_the_stack_equals_the_in_process_delayed_filter(tmp_path, small_config, random_model):
+    from robot_node.lpac import LpacPolicy
+    from world_sim.world import comm_adjacency
+    steps = 10
+    shm_before = _shm()
+    out = tmp_path / "delayed"
+    _launch(out, small_config, "lpac", steps, extra=["--model", str(random_model), "--gnn", "delayed",
+                                                     "--trace-inputs"])
+    _check_hygiene(out, shm_before)
+    cfg = load_config(out / "config.toml")
+    policy = LpacPolicy.load(random_model, cfg)
+    tr = _traces(out)
+    previous, edges = None, 0
+    px = cfg.sensing.cnn_map_px
+    for t in range(steps):
+        recs = [tr[i][t] for i in range(N)]
+        pos = np.array([r["pos"] for r in recs])
+        adj = comm_adjacency(pos, cfg.comm.comm_radius_m)
+        edges += int(adj.sum())
+        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, px, px)
+        batched, previous = policy.act_delayed(inputs, adj, previous)
+        np.testing.assert_allclose(np.array([r["action"] for r in recs]), batched, atol=1e-5, rtol=0,
+                                   err_msg=f"step {t}")
+        for i, r in enumerate(recs):
+            assert r["used_packets"] == len(r["neighbours"]), (t, i)      # one packet per neighbour per step
+    assert edges > 0
+
+
+def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_config):
+    """SIGKILL the coordinator after its first update; the launcher restarts it; it re-publishes its
+    last update and continues from the cost history.  Robots wait for the due update, so the run is
+    still bit-exact with an uninterrupted in-process episode."""
+    steps = 30
+    shm_before = _shm()
+    out = tmp_path / "dual_restart"
+    proc, domain = _launch(out, small_config, "dcvt", steps, background=True,
+                           extra=["--respawn", "--dual-wait-s", "120"])
+    try:
+        _wait_rows(proc, out, 12)
+        os.kill(json.loads((out / "pids.json").read_text())["dual_coordinator"], signal.SIGKILL)
+    except BaseException:
+        proc.kill()
+        raise
+    _finish(proc, domain, out)
+    summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["dual_coordinator#0"])
+    assert list(summary["respawned"]) == ["dual_coordinator"], summary["respawned"]
+    restart_log = (out / "logs" / "dual_coordinator.restart0.log").read_text()
+    m = re.search(r"resuming from update (\d+) \(valid from step (\d+)\)", restart_log)
+    assert m and int(m.group(1)) >= 1, restart_log[-2000:]
+    cfg = load_config(out / "config.toml")
+    ref = _in_process(cfg)
+    rows = _rows(out)
+    np.testing.assert_array_equal(np.array([r["lambda"] for r in rows]), np.stack([r.lam for r in ref]))
+    np.testing.assert_array_equal(np.array([r["positions_m"] for r in rows]).reshape(steps + 1, N, 2),
+                                  np.stack([r.positions_m for r in ref]))
+    assert not np.array_equal(ref[19].lam, ref[20].lam)        # an update came from the restarted one
+
+
+def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config):
+    steps = 40
+    shm_before = _shm()
+    out = tmp_path / "robot_restart"
+    proc, domain = _launch(out, small_config, "dcvt", steps, background=True,
+                           extra=["--respawn", "--step-timeout-s", "3"])
+    try:
+        _wait_rows(proc, out, 8)
+        os.kill(json.loads((out / "pids.json").read_text())["robot_2"], signal.SIGKILL)
+    except BaseException:
+        proc.kill()
+        raise
+    _finish(proc, domain, out)
+    summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["robot_2#0"])
+    assert list(summary["respawned"]) == ["robot_2"]
+    rows = _rows(out)
+    assert len(rows) == steps + 1 and rows[-1]["live"] == list(range(N))      # back in the swarm
+    log = (out / "logs" / "robot_2.restart0.log").read_text()
+    joined = int(re.search(r"joining the episode at step (\d+)", log).group(1))
+    recs = [json.loads(x) for x in (out / "robot_2.trace.jsonl").read_text().splitlines()]
+    before = [r for r in recs if not r.get("final") and r["step"] < joined]
+    after = [r for r in recs if not r.get("final") and r["step"] >= joined]
+    assert before and after and after[-1]["step"] == steps - 1
+    # its maps start again from one fresh observation, then grow
+    assert after[0]["map_seen_px"] < before[-1]["map_seen_px"]
+    assert after[-1]["map_seen_px"] > after[0]["map_seen_px"]
+    pos = np.array([r["positions_m"] for r in rows]).reshape(-1, N, 2)
+    assert np.abs(pos[-1, 2] - pos[joined, 2]).max() > 1.0                     # it moves again
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    if "2" in world["dead"]:                     # marked dead before it came back: revived later
+        assert world["revived"]["2"][0] > world["dead"]["2"]
+
+
+def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config, random_model):
+    """An injector floods a robot's GNN topic, the beacon topic and a cmd_vel topic with malformed,
+    spoofed and out-of-range messages during an LPAC run: nothing crashes, every kind is counted per
+    peer and logged once, and the decentralized actions still equal the batched network."""
+    from robot_node.lpac import LpacPolicy
+    from world_sim.world import comm_adjacency
+    steps = 12
+    cfg = load_config(small_config, {"robots.num_robots": N})
+    shm_before = _shm()
+    out = tmp_path / "bad_input"
+    proc, domain = _launch(out, small_config, "lpac", steps, background=True,
+                           extra=["--model", str(random_model), "--trace-inputs"])
+    inj = subprocess.Popen([sys.executable, str(REPO / "tests" / "inject_bad_input.py"), "--victim", "1",
+                            "--cmd-robot", "0", "--features", str(cfg.model.cnn_feature_dim),
+                            "--size-m", str(cfg.world.size_m)],
+                           env=ros_env.ros_environment(domain), cwd=REPO, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        _finish(proc, domain, out)
+    finally:
+        inj.send_signal(signal.SIGTERM)
+        inj_out = inj.communicate(timeout=30)[0]
+    assert inj.returncode == 0, inj_out
+    _check_hygiene(out, shm_before)
+    tr = _traces(out)
+    policy = LpacPolicy.load(random_model, cfg)
+    px = cfg.sensing.cnn_map_px
+    for t in range(steps):
+        recs = [tr[i][t] for i in range(N)]
+        pos = np.array([r["pos"] for r in recs])
+        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, px, px)
+        np.testing.assert_allclose(np.array([r["action"] for r in recs]),
+                                   policy.act_batched(inputs, comm_adjacency(pos, cfg.comm.comm_radius_m)),
+                                   atol=1e-5, rtol=0, err_msg=f"step {t}")
+    bad = {}
+    for i in range(N):
+        for key, n in tr[i][steps - 1]["bad_input"].items():
+            bad.setdefault(key, 0)
+            bad[key] += n
+    for kind in ("wrong_length", "non_finite", "spoofed_sender", "future_step", "outside_world", "stale_step"):
+        assert bad.get(f"robot_1:{kind}", 0) > 0, (kind, bad)      # the GNN topic of robot_1
+    for key in ("beacon sender 'robot_99':unknown_sender", "robot_1:spoofed_sender", "robot_1:non_finite"):
+        assert bad.get(key, 0) > 0, (key, bad)
+    # logged once per peer and kind, however many arrived
+    for i in range(N):
+        log = (out / "logs" / f"robot_{i}.log").read_text()
+        for key, n in tr[i][steps - 1]["bad_input"].items():
+            src, kind = key.rsplit(":", 1)
+            assert log.count(f"dropped {kind} input from {src}:") == 1, (i, key, n)
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    assert world["bad_commands"].get("robot_0:non_finite_velocity", 0) > 0, world["bad_commands"]
+    assert world["bad_commands"].get("robot_0:over_speed", 0) > 0, world["bad_commands"]
+    pos = np.array([r["positions_m"] for r in _rows(out)]).reshape(-1, N, 2)
+    step_len = np.sqrt((np.diff(pos, axis=0) ** 2).sum(-1))
+    assert step_len.max() <= cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s + 1e-9
+
+
+def test_bad_config_or_model_fails_before_any_process_starts(tmp_path, small_config):
+    bad_cfg = tmp_path / "bad.toml"
+    bad_cfg.write_text(small_config.read_text().replace("comm_radius_m = 96.0", "comm_radius_m = -5.0"))
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint" * 10)
+    cases = [(["--controller", "dcvt", "--config", str(bad_cfg)], ["comm.comm_radius_m", "-5.0"]),
+             (["--controller", "lpac", "--config", str(small_config), "--model", str(tmp_path / "none.pt")],
+              ["none.pt", "does not exist"]),
+             (["--controller", "lpac", "--config", str(small_config), "--model", str(corrupt)],
+              ["corrupt.pt", "corrupt"]),
+             (["--controller", "dcvt", "--config", str(small_config), "--external", "9"], ["--external", "[9]"])]
+    for k, (extra, words) in enumerate(cases):
+        out = tmp_path / f"x{k}"
+        r = subprocess.run([sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", "3", "--steps",
+                            "2", "--formulation", "fair", "--out", str(out), *extra],
+                           env=dict(os.environ, ROS_DOMAIN_ID="0"), cwd=REPO, capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 1 and all(w in r.stderr for w in words), (extra, r.stderr)
+        assert not (out / "pids.json").exists()
+    # a robot node started by hand (as on a real robot) with a missing model: a clear error at start
+    cfg_path = tmp_path / "run.toml"
+    from world_sim.config import dump_toml
+    cfg_path.write_text(dump_toml(load_config(small_config, {"robots.num_robots": 3})))
+    domain = ros_env.free_domain_id()
+    try:
+        r = subprocess.run([sys.executable, "-m", "robot_node.node", "--config", str(cfg_path), "--robot", "0",
+                            "--controller", "lpac", "--model", str(tmp_path / "none.pt")],
+                           env=ros_env.ros_environment(domain), cwd=REPO, capture_output=True, text=True, timeout=120)
+    finally:
+        domain.release()
+    assert r.returncode == 1 and "none.pt' does not exist" in r.stdout + r.stderr, r.stdout + r.stderr
+
+
+def test_external_robot_is_read_sensed_scored_and_dropped_when_its_driver_stops(tmp_path, small_config):
+    """Robot 1 is "real": world_sim does not integrate it but reads the pose its (stand-in) driver
+    publishes on /robot_1/pose, in real time; killing the driver gets it marked dead."""
+    steps = 30
+    shm_before = _shm()
+    out = tmp_path / "external"
+    proc, domain = _launch(out, small_config, "dcvt", steps, background=True, robots=4,
+                           extra=["--realtime", "--rate-hz", "5", "--external", "1", "--standin-noise-m", "0.05",
+                                  "--standin-latency-s", "0.05", "--external-timeout-s", "1.0"])
+    try:
+        _wait_rows(proc, out, 12)
+        os.kill(json.loads((out / "pids.json").read_text())["standin_1"], signal.SIGKILL)
+    except BaseException:
+        proc.kill()
+        raise
+    _finish(proc, domain, out)
+    summary = _check_hygiene(out, shm_before, robots=4, processes=7, sigkilled=["standin_1"])
+    assert summary["external"] == [1] and summary["dead_robots"] == ["standin_1"]
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    assert world["external"] == [1] and list(world["dead"]) == ["1"], world
+    died = world["dead"]["1"]
+    rows = _rows(out)
+    pos = np.array([r["positions_m"] for r in rows]).reshape(-1, 4, 2)
+    live = [r["live"] for r in rows]
+    assert all(1 in lv for lv in live[:died + 1]) and all(1 not in lv for lv in live[died + 2:])
+    moved = np.sqrt(((pos[died] - pos[0]) ** 2).sum(-1))
+    assert moved[1] > 1.0 and (moved[[0, 2, 3]] > 1.0).all()        # the real robot moved on its commands
+    # its pose is its driver's (noisy, its own clock), not world_sim's integration on the dt grid
+    step = np.sqrt((np.diff(pos[:died, 1], axis=0) ** 2).sum(-1))
+    assert not np.allclose(step, np.round(step / 0.5) * 0.5)
+    standin_log = (out / "logs" / "standin_1.log").read_text()
+    assert "stand-in robot 1" in standin_log
+    tr = [json.loads(x) for x in (out / "robot_1.trace.jsonl").read_text().splitlines()]
+    assert len([r for r in tr if not r.get("final")]) >= 5                    # its robot node acted
+
+
+def test_no_rtps_packet_leaves_loopback(tmp_path, small_config):
+    """A raw capture on every non-loopback interface during a run sees no DDS packet, while the same
+    capture on loopback sees the run's traffic (the capture works)."""
+    from scripts.capture_rtps import RtpsCapture, interfaces
+    others = interfaces()
+    try:
+        cap = RtpsCapture(others + ["lo"]).start()
+    except PermissionError:
+        pytest.skip("raw packet capture needs CAP_NET_RAW")
+    try:
+        out = tmp_path / "capture"
+        _launch(out, small_config, "dcvt", 10, robots=3)
+    finally:
+        counts = cap.stop()
+    assert counts["lo"] > 100, counts
+    assert all(counts[i] == 0 for i in others), counts
