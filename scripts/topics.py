@@ -392,7 +392,8 @@ def _make_tool_node(args, out):
                 return
             if args.timeout_s is None:
                 return
-            since = self.t_last_msg or self.t_start
+            # counted from the subscription (or the end of the discovery wait): discovery alone takes up to 3 s
+            since = self.t_last_msg or self.t_subscribed or self.t_start + args.wait_s
             if time.monotonic() - since >= args.timeout_s:
                 after = f" after {self.received} message(s)" if self.received else ""
                 pubs = f"{self.sub.get_publisher_count()} matched publisher(s)" if self.sub else "no publisher found"
@@ -446,7 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_argument("--once", action="store_true", help="print one message and exit (same as --count 1)")
     echo.add_argument("--count", type=int, default=0, help="exit after N messages (default: until Ctrl-C)")
     echo.add_argument("--field", help="print only this field, a dotted path: lambdas, pose.position, costs.0")
-    echo.add_argument("--timeout-s", type=float, help="exit 1 when no message arrives for this long")
+    echo.add_argument("--timeout-s", type=float, help="exit 1 when no message arrives for this long after discovery")
     echo.add_argument("--qos-latched", action="store_true",
                       help="transient-local whatever the publishers offer (default: match them)")
     echo.add_argument("--qos-depth", type=int, help="subscription history depth (default 10; 1 with --once)")

@@ -219,8 +219,8 @@ def test_clear_errors(publisher):
         publisher,
         ["echo", "/test/pose", "coverage_interfaces/msg/Nope", "--once"],
         ["echo", "/test/pose", "geometry_msgs/msg/PoseStamped", "--field", "pose.nope"],
-        ["echo", "/nope", "--once", "--wait-s", "1"],
-        ["echo", "/test/silent", "std_msgs/msg/String", "--timeout-s", "1"],
+        ["echo", "/nope", "--once"],
+        ["echo", "/test/silent", "std_msgs/msg/String", "--timeout-s", "1", "--wait-s", "1"],
         ["echo", "/test/dual_weights", "--count", "2", "--timeout-s", "2"])
     assert bad_type.returncode == 1 and "unknown message type 'coverage_interfaces/msg/Nope'" in bad_type.stderr
     assert bad_field.returncode == 1 and "bad field path 'pose.nope'" in bad_field.stderr, bad_field.stderr
