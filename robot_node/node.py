@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import array
 import json
-import os
 import time
 from collections import Counter, defaultdict
 from pathlib import Path

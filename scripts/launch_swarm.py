@@ -406,6 +406,10 @@ def launch(args) -> dict:
                "external": args.external_robots, "respawned": {}, "stop_reason": "running", "rows_written": 0}
     bar = None
     all_pids: dict = {}
+    # Written now, rewritten at the end: the domain is what topic tools need to inspect the running swarm.
+    (out / "launch_summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"launch_swarm: ROS_DOMAIN_ID={summary['domain_id']} (inspect: ROS_DOMAIN_ID={summary['domain_id']} "
+          f"python scripts/topics.py list)", file=sys.stderr, flush=True)
 
     def spawn(name: str, kind: str, i, fork: bool) -> Child:
         argv = _node_argv(kind, i, args, cfg_path, out)

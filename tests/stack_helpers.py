@@ -3,21 +3,18 @@ process-hygiene and trace checks."""
 import glob
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from scripts import ros_env  # noqa: E402
-from world_sim.config import load_config  # noqa: E402
 
 SMALL = """
 [world]
@@ -37,6 +34,28 @@ N, STEPS = 6, 30
 
 def _shm():
     return set(glob.glob("/dev/shm/fastrtps_*"))
+
+
+def _leaked_shm(before: set, settle_s: float = 3.0) -> set:
+    """Fast DDS segments created since ``before`` that no live process maps: left by a dead process.
+
+    Other runs may use DDS on this host at the same time, so a new file alone proves nothing: a live
+    owner maps its segment (the ``_el`` lock files are never mapped). Polled a little: a concurrent
+    launcher cleans its own.
+    """
+    deadline = time.monotonic() + settle_s
+    while True:
+        new = {os.path.basename(f) for f in _shm() - before if not f.endswith(("_el", "_sl"))}
+        mapped = set()
+        for maps in glob.glob("/proc/[0-9]*/maps"):
+            try:
+                mapped.update(re.findall(r"/dev/shm/(fastrtps_\S+)", Path(maps).read_text()))
+            except OSError:
+                pass
+        leaked = new - mapped
+        if not leaked or time.monotonic() > deadline:
+            return leaked
+        time.sleep(0.5)
 
 
 def _alive(pid):
@@ -85,7 +104,7 @@ def _check_hygiene(out: Path, shm_before: set, robots=N, processes=None, sigkill
     bad = {n: e for n, e in summary["exits"].items() if e["returncode"] != 0 and n not in summary["teardown_hung"]
            and not (n in sigkilled and e["returncode"] == -signal.SIGKILL)}
     assert not bad, bad
-    assert _shm() - shm_before == set(), "Fast DDS shared-memory files left behind"
+    assert _leaked_shm(shm_before) == set(), "Fast DDS shared-memory files left behind"
     return summary
 
 

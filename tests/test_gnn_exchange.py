@@ -1,7 +1,6 @@
 """robot_node.gnn_exchange: the per-robot round/hop state machine equals staged_forward exactly
 and the batched LPAC network to 1e-5, whatever order packets arrive in (pure, no ROS)."""
 import random
-from collections import deque
 
 import numpy as np
 import pytest

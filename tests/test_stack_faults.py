@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.stack_helpers import N, REPO, SMALL, _alive, _check_hygiene, _launch, _shm, _traces
+from tests.stack_helpers import N, REPO, SMALL, _check_hygiene, _launch, _shm, _traces
 from scripts import ros_env
 from world_sim.config import load_config
 
@@ -159,7 +159,7 @@ def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_c
     _finish(proc, domain, out)
     summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["dual_coordinator#0"])
     assert list(summary["respawned"]) == ["dual_coordinator"], summary["respawned"]
-    restart_log = (out / "logs" / "dual_coordinator.restart0.log").read_text()
+    restart_log = (out / "logs" / "dual_coordinator.restart1.log").read_text()
     m = re.search(r"resuming from update (\d+) \(valid from step (\d+)\)", restart_log)
     assert m and int(m.group(1)) >= 1, restart_log[-2000:]
     cfg = load_config(out / "config.toml")
@@ -188,7 +188,7 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config):
     assert list(summary["respawned"]) == ["robot_2"]
     rows = _rows(out)
     assert len(rows) == steps + 1 and rows[-1]["live"] == list(range(N))      # back in the swarm
-    log = (out / "logs" / "robot_2.restart0.log").read_text()
+    log = (out / "logs" / "robot_2.restart1.log").read_text()
     joined = int(re.search(r"joining the episode at step (\d+)", log).group(1))
     recs = [json.loads(x) for x in (out / "robot_2.trace.jsonl").read_text().splitlines()]
     before = [r for r in recs if not r.get("final") and r["step"] < joined]
@@ -205,7 +205,7 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config):
 
 
 def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config, random_model):
-    """An injector floods a robot's GNN topic, the beacon topic and a cmd_vel topic with malformed,
+    """An injector floods every robot's GNN topic, the beacon topic and a cmd_vel topic with malformed,
     spoofed and out-of-range messages during an LPAC run: nothing crashes, every kind is counted per
     peer and logged once, and the decentralized actions still equal the batched network."""
     from robot_node.lpac import LpacPolicy
@@ -216,7 +216,7 @@ def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config
     out = tmp_path / "bad_input"
     proc, domain = _launch(out, small_config, "lpac", steps, background=True,
                            extra=["--model", str(random_model), "--trace-inputs"])
-    inj = subprocess.Popen([sys.executable, str(REPO / "tests" / "inject_bad_input.py"), "--victim", "1",
+    inj = subprocess.Popen([sys.executable, str(REPO / "tests" / "inject_bad_input.py"), "--robots", str(N),
                             "--cmd-robot", "0", "--features", str(cfg.model.cnn_feature_dim),
                             "--size-m", str(cfg.world.size_m)],
                            env=ros_env.ros_environment(domain), cwd=REPO, stdout=subprocess.PIPE,
@@ -243,10 +243,14 @@ def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config
         for key, n in tr[i][steps - 1]["bad_input"].items():
             bad.setdefault(key, 0)
             bad[key] += n
-    for kind in ("wrong_length", "non_finite", "spoofed_sender", "future_step", "outside_world", "stale_step"):
-        assert bad.get(f"robot_1:{kind}", 0) > 0, (kind, bad)      # the GNN topic of robot_1
-    for key in ("beacon sender 'robot_99':unknown_sender", "robot_1:spoofed_sender", "robot_1:non_finite"):
-        assert bad.get(key, 0) > 0, (key, bad)
+    kinds = {}
+    for key, n in bad.items():
+        kinds[key.rsplit(":", 1)[1]] = kinds.get(key.rsplit(":", 1)[1], 0) + n
+    # on the GNN topics (each counted per peer), and on the beacon topic
+    for kind in ("wrong_length", "non_finite", "spoofed_sender", "future_step", "outside_world", "stale_step",
+                 "unknown_sender"):
+        assert kinds.get(kind, 0) > 0, (kind, bad)
+    assert bad.get("beacon sender 'robot_99':unknown_sender", 0) > 0 and bad.get("robot_1:spoofed_sender", 0) > 0
     # logged once per peer and kind, however many arrived
     for i in range(N):
         log = (out / "logs" / f"robot_{i}.log").read_text()

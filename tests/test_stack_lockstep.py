@@ -15,12 +15,11 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _launch, _shm, _traces  # noqa: F401
+from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _launch, _leaked_shm, _shm, _traces  # noqa: F401
 from scripts import ros_env  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 
@@ -180,7 +179,7 @@ def test_ctrl_c_stops_every_process(tmp_path, small_config):
     assert proc.returncode == 130, err
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]
-    assert _shm() - shm_before == set()
+    assert _leaked_shm(shm_before) == set()
 
 
 def test_plain_twist_commands_give_the_same_run(tmp_path, small_config):
@@ -248,7 +247,7 @@ def test_killed_robot_is_marked_dead_and_the_run_goes_on(tmp_path, small_config)
     assert summary["dead_robots"] == ["robot_2"] and summary["killed"] == []
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]
-    assert _shm() - shm_before == set(), "the killed robot's shared memory was not cleaned"
+    assert _leaked_shm(shm_before) == set(), "the killed robot's shared memory was not cleaned"
 
 
 def test_exec_spawn_one_interpreter_per_node(tmp_path, small_config):

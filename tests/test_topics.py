@@ -4,9 +4,7 @@ A helper publisher (tests/topics_publisher.py: a latched DualWeights and GnnPack
 20 Hz) and a real 3-robot swarm each run in a ROS domain of their own; every process started here is
 stopped by PID and none of them, nor a /dev/shm/fastrtps_* file, is left behind.
 """
-import glob
 import json
-import os
 import re
 import signal
 import subprocess
@@ -22,58 +20,9 @@ if str(REPO) not in sys.path:
 
 from scripts import ros_env  # noqa: E402
 from scripts import topics  # noqa: E402
+from tests.stack_helpers import SMALL, _alive, _leaked_shm, _shm  # noqa: E402
 
 TOOL = str(REPO / "scripts" / "topics.py")
-SMALL = """
-[world]
-size_m = 256.0
-[sensing]
-local_map_px = 128
-cnn_map_px = 16
-[comm]
-comm_radius_m = 96.0
-[dual]
-period_steps = 10
-[episode]
-seed = 1
-"""
-
-
-def _shm():
-    return set(glob.glob("/dev/shm/fastrtps_*"))
-
-
-def _leaked_shm(before: set, settle_s: float = 3.0) -> set:
-    """Fast DDS segments created since ``before`` that no live process maps: left by a dead process.
-
-    Other sessions run DDS on this host too, so a new file alone proves nothing: a live owner maps its
-    segment (the ``_el`` lock files are never mapped). Polled a little: a foreign launcher cleans its own.
-    """
-    deadline = time.monotonic() + settle_s
-    while True:
-        new = {os.path.basename(f) for f in _shm() - before if not f.endswith(("_el", "_sl"))}
-        mapped = set()
-        for maps in glob.glob("/proc/[0-9]*/maps"):
-            try:
-                mapped.update(re.findall(r"/dev/shm/(fastrtps_\S+)", Path(maps).read_text()))
-            except OSError:
-                pass
-        leaked = new - mapped
-        if not leaked or time.monotonic() > deadline:
-            return leaked
-        time.sleep(0.5)
-
-
-def _alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:                             # a zombie is dead for our purpose
-        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except OSError:
-        return False
-
 
 def _stop(proc: subprocess.Popen, grace_s: float = 15.0) -> int:
     """SIGTERM by PID, wait, SIGKILL if it is still there; returns the exit code."""
@@ -246,7 +195,7 @@ def test_inspect_a_running_swarm(tmp_path):
     """A 3-robot dcvt swarm in real time at 5 Hz: its λ, costs, world info and pose over topics.py."""
     shm_before = _shm()
     config = tmp_path / "small.toml"
-    config.write_text(SMALL)
+    config.write_text(SMALL.format(seed=1))
     out = tmp_path / "swarm"
     domain = ros_env.free_domain_id()
     env = ros_env.ros_environment(domain)
