@@ -93,6 +93,19 @@ class Packet:
     mode: int = MODE_EXACT
 
 
+def _from_a_neighbour(ex, pkt: Packet) -> bool:
+    """This step's packet from a neighbour within the exact radius (by its position); else counted."""
+    if pkt.step != ex.step:
+        ex.dropped["wrong_step"] += 1
+    elif pkt.sender not in ex._nbset:
+        ex.dropped["not_neighbour"] += 1
+    elif float(((np.asarray(pkt.position, np.float64) - ex.position) ** 2).sum()) > ex.comm_radius_m * ex.comm_radius_m:
+        ex.dropped["out_of_range"] += 1
+    else:
+        return True
+    return False
+
+
 @dataclass
 class GnnExchange:
     """Robot ``robot``'s exact GNN for one step: feed it packets, send what it returns.
@@ -180,15 +193,7 @@ class GnnExchange:
 
     def receive(self, pkt: Packet) -> list[Packet]:
         """Take one packet (dropped and counted unless it is a valid in-range round value)."""
-        if pkt.step != self.step:
-            self.dropped["wrong_step"] += 1
-            return []
-        if pkt.sender not in self._nbset:
-            self.dropped["not_neighbour"] += 1
-            return []
-        d2 = float(((np.asarray(pkt.position, np.float64) - self.position) ** 2).sum())
-        if d2 > self.comm_radius_m * self.comm_radius_m:
-            self.dropped["out_of_range"] += 1
+        if not _from_a_neighbour(self, pkt):
             return []
         if not 0 <= pkt.layer < self.num_layers or not 0 <= pkt.hop < self.net.gnn[pkt.layer].hops:
             self.dropped["bad_round"] += 1
@@ -294,14 +299,7 @@ class DelayedExchange:
         return []
 
     def receive(self, pkt: Packet) -> list[Packet]:
-        if pkt.step != self.step:
-            self.dropped["wrong_step"] += 1
-            return []
-        if pkt.sender not in self._nbset:
-            self.dropped["not_neighbour"] += 1
-            return []
-        if float(((np.asarray(pkt.position, np.float64) - self.position) ** 2).sum()) > self.comm_radius_m ** 2:
-            self.dropped["out_of_range"] += 1
+        if not _from_a_neighbour(self, pkt):
             return []
         if pkt.mode != MODE_DELAYED:
             self.dropped["wrong_mode"] += 1

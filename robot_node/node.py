@@ -113,6 +113,8 @@ class RobotNode(Node):
         self.maps = ObservationMaps(m, cfg.world.size_px, cfg.sensing.local_map_px // 2)
         self.workspace: dict = {}
         self.policy = None
+        if controller == "dcvt":
+            from . import controllers  # noqa: F401 - imported now (torch with it), not in the first step
         if controller == "lpac":
             import torch
             torch.set_num_threads(1)
@@ -188,6 +190,8 @@ class RobotNode(Node):
 
     def _step_ok(self, source: str, step: int, what: str) -> bool:
         """A packet for a step already done is stale; one far ahead of this robot's step is bad input."""
+        if not self.ticks and self.last_done == -1:
+            return True          # the episode's step is not known yet (a robot joining a running episode)
         base = self.cur if self.cur is not None else self.last_done + 1
         if step > base + FUTURE_STEPS:
             self._reject(source, "future_step", f"{what} for step {step} while this robot is at step {base}")
@@ -331,6 +335,11 @@ class RobotNode(Node):
                 "dual": self.sub_dual.get_publisher_count(), "beacon": self.sub_beacon.get_publisher_count(),
                 "cmd_vel": self.pub_cmd.get_subscription_count()}
 
+    def _announce_ready(self):
+        msg = RobotStatus(robot=rc.ns(self.id), robot_id=self.id, ready=True, controller=self.controller)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_status.publish(msg)
+
     def _on_timer(self):
         if not self.ready:
             r = self._readiness()
@@ -340,9 +349,7 @@ class RobotNode(Node):
             if r["world_info"] and min(r["tick"], r["pose"], r["observation"], r["dual"], r["cmd_vel"]) >= 1 \
                     and r["beacon"] >= peers:
                 self.ready = True
-                msg = RobotStatus(robot=rc.ns(self.id), robot_id=self.id, ready=True, controller=self.controller)
-                msg.header.stamp = self.get_clock().now().to_msg()
-                self.pub_status.publish(msg)
+                self._announce_ready()
                 self.get_logger().info(f"ready after {time.monotonic() - self.t_created:.2f} s")
             elif time.monotonic() - getattr(self, "_last_wait_log", self.t_created) > 10.0:
                 self._last_wait_log = time.monotonic()
@@ -426,7 +433,10 @@ class RobotNode(Node):
                 self._write_trace({"step": step, "final": True, "dropped": dict(self.dropped)})
             return
         if self.id not in tick.live:
-            self.get_logger().warning(f"marked dead by world_sim at step {step}; idling")
+            # Marked dead (e.g. it joined too late for a step): say it is ready again, world_sim then
+            # makes it live from a next step.
+            self.get_logger().warning(f"marked dead by world_sim at step {step}; announcing readiness again")
+            self._announce_ready()
             self.last_done = step
             return
         self.cur, self.phase, self.phase_t0 = step, "beacon", time.monotonic()

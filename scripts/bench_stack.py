@@ -51,7 +51,7 @@ def _traces(out: Path, n: int):
 def bench_one(n: int, args, model: str | None) -> dict:
     out = Path(args.out) / f"n{n}"
     argv = ["--robots", str(n), "--steps", str(args.steps), "--controller", "lpac", "--formulation", "fair",
-            "--out", str(out), "--spawn", args.spawn, "--no-progress"]
+            "--out", str(out), "--spawn", args.spawn, "--no-progress", "--gnn", args.gnn]
     if args.config:
         argv += ["--config", args.config]
     if model:
@@ -88,6 +88,8 @@ def main():
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--config", default=None)
     ap.add_argument("--spawn", default="fork", choices=("fork", "exec"))
+    ap.add_argument("--gnn", default="exact", choices=("exact", "delayed"),
+                    help="exact: the paper's L x K rounds per step (the target); delayed: one packet per step")
     ap.add_argument("--out", default="runs/bench_stack")
     args = ap.parse_args()
     sizes = [int(x) for x in args.robots.split(",")]
@@ -125,7 +127,7 @@ def main():
                      f"{r['total_pss_mib']:.0f} |")
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    print(" ".join(f"steps_per_s_{r['robots']}={r['steps_per_s']:.2f}" for r in rows) + " "
+    print(f"gnn={args.gnn} " + " ".join(f"steps_per_s_{r['robots']}={r['steps_per_s']:.2f}" for r in rows) + " "
           + " ".join(f"discovery_s_{r['robots']}={r['discovery_s']:.1f}" for r in rows) + " "
           + " ".join(f"round_p50_ms_{r['robots']}={f(r['round_median_ms'])}" for r in rows))
 

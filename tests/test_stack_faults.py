@@ -78,6 +78,20 @@ def _finish(proc, domain, out: Path, timeout_s: float = 240.0):
     return stdout, err
 
 
+def _run_and_kill(out: Path, config: Path, controller: str, steps: int, extra: list, victim: str, after_rows: int,
+                  robots: int = N):
+    """Run the launcher; SIGKILL process ``victim`` (by its PID in pids.json) once ``after_rows`` rows exist."""
+    proc, domain = _launch(out, config, controller, steps, background=True, robots=robots, extra=extra)
+    try:
+        _wait_rows(proc, out, after_rows)
+        os.kill(json.loads((out / "pids.json").read_text())[victim], signal.SIGKILL)
+    except BaseException:
+        proc.kill()
+        domain.release()
+        raise
+    return _finish(proc, domain, out)
+
+
 def _in_process(cfg, controller="dcvt", model=None):
     from robot_node.registry import make_controller
     from world_sim.episode import Episode, EpisodeSetup
@@ -148,15 +162,7 @@ def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_c
     steps = 30
     shm_before = _shm()
     out = tmp_path / "dual_restart"
-    proc, domain = _launch(out, small_config, "dcvt", steps, background=True,
-                           extra=["--respawn", "--dual-wait-s", "120"])
-    try:
-        _wait_rows(proc, out, 12)
-        os.kill(json.loads((out / "pids.json").read_text())["dual_coordinator"], signal.SIGKILL)
-    except BaseException:
-        proc.kill()
-        raise
-    _finish(proc, domain, out)
+    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--dual-wait-s", "120"], "dual_coordinator", 12)
     summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["dual_coordinator#0"])
     assert list(summary["respawned"]) == ["dual_coordinator"], summary["respawned"]
     restart_log = (out / "logs" / "dual_coordinator.restart1.log").read_text()
@@ -175,15 +181,9 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config):
     steps = 40
     shm_before = _shm()
     out = tmp_path / "robot_restart"
-    proc, domain = _launch(out, small_config, "dcvt", steps, background=True,
-                           extra=["--respawn", "--step-timeout-s", "3"])
-    try:
-        _wait_rows(proc, out, 8)
-        os.kill(json.loads((out / "pids.json").read_text())["robot_2"], signal.SIGKILL)
-    except BaseException:
-        proc.kill()
-        raise
-    _finish(proc, domain, out)
+    # world_sim waits up to 20 s for the step's command: time for the restarted process (a fresh
+    # interpreter) to come up and answer the step, so the episode goes on with all six.
+    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--step-timeout-s", "20"], "robot_2", 8)
     summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["robot_2#0"])
     assert list(summary["respawned"]) == ["robot_2"]
     rows = _rows(out)
@@ -304,16 +304,9 @@ def test_external_robot_is_read_sensed_scored_and_dropped_when_its_driver_stops(
     steps = 30
     shm_before = _shm()
     out = tmp_path / "external"
-    proc, domain = _launch(out, small_config, "dcvt", steps, background=True, robots=4,
-                           extra=["--realtime", "--rate-hz", "5", "--external", "1", "--standin-noise-m", "0.05",
-                                  "--standin-latency-s", "0.05", "--external-timeout-s", "1.0"])
-    try:
-        _wait_rows(proc, out, 12)
-        os.kill(json.loads((out / "pids.json").read_text())["standin_1"], signal.SIGKILL)
-    except BaseException:
-        proc.kill()
-        raise
-    _finish(proc, domain, out)
+    _run_and_kill(out, small_config, "dcvt", steps, ["--realtime", "--rate-hz", "5", "--external", "1",
+                                                     "--standin-noise-m", "0.05", "--standin-latency-s", "0.05",
+                                                     "--external-timeout-s", "1.0"], "standin_1", 12, robots=4)
     summary = _check_hygiene(out, shm_before, robots=4, processes=7, sigkilled=["standin_1"])
     assert summary["external"] == [1] and summary["dead_robots"] == ["standin_1"]
     world = json.loads((out / "world_sim_summary.json").read_text())

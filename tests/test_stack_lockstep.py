@@ -179,6 +179,11 @@ def test_ctrl_c_stops_every_process(tmp_path, small_config):
     assert proc.returncode == 130, err
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]
+    # every finished step is kept, with a record of why the run stopped
+    summary = json.loads((out / "launch_summary.json").read_text())
+    assert summary["stop_reason"].startswith("interrupted"), summary["stop_reason"]
+    rows = (out / "episode.csv").read_text().splitlines()
+    assert summary["rows_written"] >= 5 and len(rows) - 1 == summary["rows_written"], (summary["rows_written"], len(rows))
     assert _leaked_shm(shm_before) == set()
 
 
