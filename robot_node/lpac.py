@@ -176,6 +176,22 @@ def neighbour_sum(like: torch.Tensor, own_degree: int, received: list[tuple[torc
     return out
 
 
+def flush_subnormal(net: nn.Module) -> int:
+    """Set subnormal parameters and buffers (|w| < 1.2e-38, left by weight decay) to zero; returns how many.
+
+    CPUs run float math on subnormals tens of times slower: a quarter of the shipped model's weights
+    were subnormal and made each 512 x 512 layer 56x slower (41 vs 0.74 ms per call here).
+    """
+    count = 0
+    with torch.no_grad():
+        for t in list(net.parameters()) + list(net.buffers()):
+            if t.is_floating_point():
+                tiny = (t != 0) & (t.abs() < torch.finfo(t.dtype).tiny)
+                count += int(tiny.sum())
+                t[tiny] = 0.0
+    return count
+
+
 class CheckpointError(RuntimeError):
     """A model file is missing, unreadable, or was built for another configuration."""
 
@@ -225,6 +241,7 @@ class LpacPolicy:
             net.load_state_dict(payload["state_dict"])
         except RuntimeError as exc:
             raise CheckpointError(f"LPAC model file '{path}' does not match the network: {exc}") from exc
+        flush_subnormal(net)
         return cls(net, cfg, payload.get("meta"))
 
     def _to_velocity(self, normalised: torch.Tensor) -> np.ndarray:

@@ -90,6 +90,9 @@ def main():
     args = parse_args()
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
+    # Weight decay drives weights below the float32 normal range, where CPU math is far slower: an fp32
+    # training step on the shipped weights ran 3.7x faster with subnormals flushed (1.2 vs 4.5 graphs/s).
+    torch.set_flush_denormal(True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(args.config)

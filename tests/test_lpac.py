@@ -182,3 +182,20 @@ def test_dihedral_augmentation_turns_maps_vectors_and_actions_together():
 def test_shipped_model_loads():
     policy = LpacPolicy.load(DEFAULT_MODEL, Config())
     assert "val_loss" in policy.meta
+
+
+def test_loading_flushes_subnormal_weights(tmp_path):
+    """Weight decay leaves weights below the float32 normal range; the CPU then runs the GNN's linear
+    layers tens of times slower.  Loading sets them to zero (a change below 1.2e-38)."""
+    from robot_node.lpac import flush_subnormal
+    cfg = Config()
+    policy = LpacPolicy.new(cfg)
+    w = policy.net.gnn[1].taps[1].weight
+    with torch.no_grad():
+        w[0, :10] = 1e-40
+        w[1, 0] = -3e-39
+    policy.save(tmp_path / "m.pt")
+    loaded = LpacPolicy.load(tmp_path / "m.pt", cfg).net.gnn[1].taps[1].weight
+    assert (loaded[0, :10] == 0).all() and loaded[1, 0] == 0
+    assert torch.equal(loaded[2:], w[2:])
+    assert flush_subnormal(LpacPolicy.new(cfg).net) == 0
