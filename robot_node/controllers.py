@@ -14,10 +14,12 @@ robots do not re-explore.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from world_sim.config import Config
-from world_sim.geometry import PrefixMoments, cell_moments, intervals_against, to_metres, to_pixel_units
+from world_sim.geometry import PrefixMoments, cell_moments, local_intervals, to_metres, to_pixel_units
 from world_sim.sensing import ObservationMaps, position_to_pixel
 from world_sim.world import SwarmView, goal_velocity, weighted_centroids
 
@@ -30,13 +32,16 @@ def clairvoyant_goals(view: SwarmView) -> np.ndarray:
     return weighted_centroids(view.true_masses, view.true_centroids_m, view.field_weights, view.positions_m)
 
 
-def _prefix(workspace: dict | None, key: str, maps: np.ndarray) -> PrefixMoments:
+_TEAM_BLOCK = 64        # columns per prefix block of the team tables: a step reveals a thin strip
+
+
+def _prefix(workspace: dict | None, key: str, maps: np.ndarray, block: int | None = None) -> PrefixMoments:
     """Prefix sums of ``maps``, refilling the workspace's buffers when their shape fits."""
     old = workspace.get(key) if workspace is not None else None
     stack = maps[None] if maps.ndim == 2 else maps
-    if old is not None and stack.shape == (old.num_maps, old.rows, old.cols):
+    if old is not None and stack.shape == (old.num_maps, old.rows, old.cols) and old.block == (block or old.cols):
         return old.update(stack)
-    new = PrefixMoments(maps)
+    new = PrefixMoments(maps, block)
     if workspace is not None:
         workspace[key] = new
     return new
@@ -45,21 +50,27 @@ def _prefix(workspace: dict | None, key: str, maps: np.ndarray) -> PrefixMoments
 def _team_prefix(workspace: dict | None, key: str, maps: ObservationMaps, weights: np.ndarray | None):
     """Prefix sums of the team's maps (weighted, or per field when weights is None).
 
-    With a workspace, only rows that changed since the last call are recomputed (a full refill
-    when the weights change): robots see a thin new strip of the world per step.
+    With a workspace, only the blocks that changed since the last call are recomputed (a full
+    refill when the weights change): robots see a thin new strip of the world per step.
     """
-    def values(rows=slice(None)):
+    def values(*index):
         if weights is None:
-            return maps.importance[:, rows]
-        return maps.weighted(weights, rows)[None]
+            return maps.importance[(slice(None),) + index] if index else maps.importance
+        return maps.weighted(weights, *index)[None]
 
     cache = workspace.get(key) if workspace is not None else None
     if cache is None or cache["maps"] is not maps or (weights is not None and not np.array_equal(cache["w"], weights)):
-        cache = {"prefix": _prefix(workspace, key + "_table", values()), "maps": maps,
+        cache = {"prefix": _prefix(workspace, key + "_table", values(), _TEAM_BLOCK), "maps": maps,
                  "w": None if weights is None else np.array(weights, copy=True)}
     else:
-        rows = np.flatnonzero(maps.row_version > cache["version"])
-        cache["prefix"].update_rows(rows, values(rows))
+        prefix = cache["prefix"]
+        boxes = maps.changes_since(cache["version"])
+        if boxes is None:                   # the change log does not reach back: whole changed rows
+            rows = np.flatnonzero(maps.row_version > cache["version"])
+            prefix.update_rows(rows, values(rows))
+        else:
+            ids = prefix.block_ids(boxes)
+            prefix.update_blocks(ids, values(*prefix.block_pixels(ids)))
     cache["version"] = maps.version
     if workspace is not None:
         workspace[key] = cache
@@ -96,31 +107,85 @@ def decentralized_goal(maps: ObservationMaps, position_m: np.ndarray, neighbour_
                        field_weights: np.ndarray, cfg: Config, workspace: dict | None = None) -> np.ndarray:
     """One robot's goal from its own map and its in-range neighbours' positions only.
 
-    Its cell is the Voronoi cell of itself among {itself} U neighbours, cut to its local window
-    (local_map_px square, robot-centred); the goal is that cell's centroid on its observed phi_lambda.
-    Only the cell's bounding box of the window is read.
+    Its cell is the Voronoi cell of itself among {itself} U neighbours (ties to itself), cut to its
+    local window (local_map_px square, robot-centred); the goal is that cell's centroid on its
+    observed phi_lambda, or its own position where the cell has no mass.  Only the cell's bounding
+    box of the window is read.  The in-process runner computes all robots at once with
+    ``decentralized_goals``: the same arithmetic per robot, so the same bits as this call.
+    ``workspace`` is accepted for the callers' sake and not needed: nothing persists between calls
+    (the weighted map's cache lives in ``maps``).
     """
+    return _decentralized_batch([maps], np.reshape(position_m, (1, 2)), [neighbour_positions_m], field_weights,
+                                cfg)[0]
+
+
+def _decentralized_batch(robot_maps, positions_m: np.ndarray, neighbour_positions_m, field_weights: np.ndarray,
+                         cfg: Config) -> np.ndarray:
+    """Goals (N, 2) of N robots, robot i with maps robot_maps[i] and neighbours neighbour_positions_m[i]."""
     res, size = cfg.world.resolution_m_per_px, cfg.sensing.local_map_px
-    pixel = position_to_pixel(position_m, res, cfg.world.size_px)
-    origin = pixel - size // 2
-    pts = np.vstack([np.reshape(position_m, (1, 2)), np.reshape(neighbour_positions_m, (-1, 2))])
-    local = to_pixel_units(pts, res) - origin
-    nbr = np.arange(1, len(pts))[None, :] if len(pts) > 1 else np.zeros((1, 1), np.int64)
-    lo, hi = intervals_against(local, np.arange(size), nbr, size, owners=np.array([0]))
-    rows = np.flatnonzero(hi[:, 0] >= lo[:, 0])
+    p = np.asarray(positions_m, dtype=np.float64)
+    nbrs = [np.reshape(q, (-1, 2)) for q in neighbour_positions_m]
+    count = np.array([len(q) for q in nbrs], np.int64)
+    pts = np.repeat(p[:, None, :], 1 + max(int(count.max()), 1), axis=1)     # padding: never read
+    for i, q in enumerate(nbrs):
+        pts[i, 1:1 + len(q)] = q
+    origin = position_to_pixel(p, res, cfg.world.size_px) - size // 2           # (N, 2) window corners
+    lo, hi = local_intervals(to_pixel_units(pts, res) - origin[:, None, :], count, size)
+    goals = p.copy()
+    for i in range(len(p)):
+        centroid = _window_centroid(robot_maps[i], field_weights, origin[i], lo[i], hi[i], size)
+        if centroid is not None:
+            goals[i] = to_metres(centroid, res)
+    return goals
+
+
+@functools.lru_cache(maxsize=8)
+def _run_tables(size: int):
+    """Row masks of column runs: ge[j, c] = c >= j and lt[j, c] = c < j, for 0 <= j <= size."""
+    c, j = np.arange(size), np.arange(size + 1)[:, None]
+    ge, lt = c >= j, c < j
+    ge.flags.writeable = lt.flags.writeable = False
+    return ge, lt
+
+
+def _window_centroid(maps: ObservationMaps, field_weights: np.ndarray, origin: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray, size: int):
+    """phi_lambda-weighted centroid (world pixel-centre units) of the cell with column interval
+    [lo[r], hi[r]] on row r of the size x size window at ``origin``; None where the cell has no mass.
+
+    Masked sums over the cell's bounding box (float64 accumulation of the float32 map): cheaper at
+    this size than prefix sums, and exact zeros stay zero.
+    """
+    rows = np.flatnonzero(hi >= lo)
     if len(rows) == 0:
-        return np.array(position_m, dtype=np.float64)
-    r0, r1 = rows[0], rows[-1] + 1
-    c0, c1 = lo[rows, 0].min(), hi[rows, 0].max() + 1
-    box = maps.weighted_window(field_weights, origin[0] + c0, origin[1] + r0, c1 - c0, r1 - r0)
-    cm = cell_moments(_prefix(workspace, "local", box), local[:1] - (c0, r0), (lo[r0:r1] - c0, hi[r0:r1] - c0))
-    return to_metres(cm.centroid_px[0, 0] + origin + (c0, r0), res)
+        return None
+    r0, r1 = int(rows[0]), int(rows[-1]) + 1
+    lo, hi = lo[r0:r1], hi[r0:r1]
+    c0, c1 = int(lo[rows - r0].min()), int(hi[rows - r0].max()) + 1
+    box = maps.weighted_window(field_weights, int(origin[0]) + c0, int(origin[1]) + r0, c1 - c0, r1 - r0,
+                               copy=False)
+    height, width = box.shape
+    # The cell's pixels: rows of run masks (indices clipped to the tables: the same masks).
+    ge, lt = _run_tables(size)                                 # width <= size
+    inside = np.take(ge, lo - c0, axis=0, mode="clip")[:, :width]
+    inside &= np.take(lt, hi - c0 + 1, axis=0, mode="clip")[:, :width]
+    phi = (box * inside).astype(np.float64)                    # the map's values in the cell, else 0
+    row_mass = phi.sum(axis=1)
+    col_mass = phi.sum(axis=0)
+    mass = row_mass.sum()
+    if not mass > 0:
+        return None
+    # First moments about the box centre (well scaled), then back to world pixel-centre units.
+    cols = np.arange(width)
+    cx = (col_mass * (cols - width / 2.0)).sum() / mass + width / 2.0
+    cy = (row_mass * (np.arange(height) - height / 2.0)).sum() / mass + height / 2.0
+    return np.array([cx + (int(origin[0]) + c0), cy + (int(origin[1]) + r0)])
 
 
 def decentralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
     p = view.positions_m
-    return np.stack([decentralized_goal(view.robot_maps[i], p[i], p[view.adjacency[i]], view.field_weights, cfg,
-                                        workspace) for i in range(len(p))])
+    return _decentralized_batch(view.robot_maps, p, [p[view.adjacency[i]] for i in range(len(p))],
+                                view.field_weights, cfg)
 
 
 def cvt_velocities(name: str, view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:

@@ -135,18 +135,73 @@ def test_constrained_setup_samples_thresholds():
     assert (recs[-1].lam >= 0).all()
 
 
+@pytest.mark.parametrize("short_log", [False, True])
 @pytest.mark.parametrize("name", ["ccvt", "sfcc"])
-def test_incremental_team_prefix_equals_full_rebuild(name):
-    """The workspace refills only changed rows; the goals must equal a rebuild from scratch."""
+def test_incremental_team_prefix_equals_full_rebuild(name, short_log):
+    """The workspace refills only changed blocks (whole changed rows when the maps' change log
+    does not reach back); the goals must equal a rebuild from scratch."""
     from robot_node.controllers import cvt_velocities
     cfg = small_cfg()
     ep = Episode(EpisodeSetup.make(cfg, seed=21), CvtController(name))
+    if short_log:
+        ep.team_maps._MAX_LOG = 2
     workspace = {}
     for step in range(15):
         view = ep.view()
         if step == 7:
             ep.dual.lam = np.array([0.6, 0.3, 0.1])      # a lambda change forces a full refill
             view = ep.view()
-        np.testing.assert_allclose(cvt_velocities(name, view, cfg, workspace), cvt_velocities(name, view, cfg),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(cvt_velocities(name, view, cfg, workspace), cvt_velocities(name, view, cfg))
         ep.step()
+
+
+def reference_decentralized_goal(maps, p, nbrs, lam, cfg):
+    """Straightforward dcvt goal: label every pixel of the robot's window with its nearest robot
+    among itself and its neighbours (ties to itself), then the phi_lambda centroid of its pixels."""
+    res, size = cfg.world.resolution_m_per_px, cfg.sensing.local_map_px
+    origin = position_to_pixel(p, res, cfg.world.size_px) - size // 2
+    pts = np.vstack([np.reshape(p, (1, 2)), np.reshape(nbrs, (-1, 2))]) / res - 0.5      # pixel-centre units
+    cc, rr = np.meshgrid(np.arange(size) + origin[0], np.arange(size) + origin[1])       # world pixel centres
+    d2 = (cc[..., None] - pts[:, 0]) ** 2 + (rr[..., None] - pts[:, 1]) ** 2
+    own = np.argmin(d2, axis=2) == 0
+    phi = maps.weighted_window(lam, origin[0], origin[1], size, size).astype(np.float64) * own
+    mass = phi.sum()
+    if not mass > 0:
+        return np.array(p, dtype=np.float64)
+    centre = np.array([(phi * cc).sum(), (phi * rr).sum()]) / mass
+    return (centre + 0.5) * res
+
+
+@pytest.mark.parametrize("layout", ["uniform", "clustered", "edges", "half_pixels", "same_column"])
+def test_decentralized_goals_match_per_robot_brute_force(layout):
+    """The batched dcvt (all robots' cells at once) against pixel labelling inside each window,
+    and each robot's own decentralized_goal call against the batch, bit for bit."""
+    from robot_node.controllers import decentralized_goals
+    cfg = small_cfg(**{"robots.num_robots": 12, "sensing.local_map_px": 64, "comm.comm_radius_m": 60.0})
+    rng = np.random.default_rng(hash(layout) % 2**32)
+    world = World.generate(cfg, 8)
+    lam = rng.dirichlet(np.ones(3))
+    for trial in range(3):
+        n = cfg.robots.num_robots
+        if layout == "uniform":
+            p = rng.uniform(0, 256, (n, 2))
+        elif layout == "clustered":
+            p = np.clip(rng.normal(128, 12, (n, 2)), 0, 256)
+        elif layout == "edges":
+            p = rng.uniform(0, 256, (n, 2))
+            p[: n // 2, rng.integers(0, 2)] = rng.choice([0.0, 256.0, 1.3, 254.9], n // 2)
+        elif layout == "half_pixels":
+            p = rng.integers(40, 120, (n, 2)) / 2.0 + 60.0
+            p[1] = p[0]                                      # a coincident pair
+        else:
+            p = np.column_stack([np.full(n, 100.5), rng.uniform(60, 160, n)])
+            p[:3, 0] = [110.5, 90.5, 100.5]
+        robot_maps = [observed_maps(cfg, world, np.vstack([p[i], rng.uniform(0, 256, (3, 2))])) for i in range(n)]
+        view = SwarmView(p, lam, comm_adjacency(p, cfg.comm.comm_radius_m), robot_maps, None, None, None, None)
+        goals = decentralized_goals(view, cfg)
+        for i in range(n):
+            nbrs = p[view.adjacency[i]]
+            expected = reference_decentralized_goal(robot_maps[i], p[i], nbrs, lam, cfg)
+            np.testing.assert_allclose(goals[i], expected, rtol=1e-9, atol=1e-9)
+            own = decentralized_goal(robot_maps[i], p[i], nbrs[::-1], lam, cfg, {})     # any neighbour order
+            np.testing.assert_array_equal(own, goals[i])

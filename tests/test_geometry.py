@@ -125,3 +125,34 @@ def test_prefix_update_reuses_buffers():
     np.testing.assert_allclose(pm.table, PrefixMoments(b).table)
     with pytest.raises(ValueError, match="shape"):
         pm.update(rng.random((2, 8, 8)))
+
+
+@pytest.mark.parametrize("shape, block", [((3, 97, 130), 16), ((2, 50, 64), 64), ((1, 40, 70), 7), ((4, 64, 64), None)])
+def test_blocked_prefix_updates_equal_a_rebuild_and_the_flat_moments(shape, block):
+    """Blocked tables: refilling only the changed blocks (or rows) gives the fresh table bit for
+    bit, and the cell moments equal the one-block (plain prefix) table's to rounding."""
+    rng = np.random.default_rng(shape[2])
+    k, rows, cols = shape
+    maps = (rng.random(shape) * (rng.random(shape) < 0.5)).astype(np.float32)
+    changed, boxes = maps.copy(), []
+    for _ in range(20):
+        r, c = rng.integers(-5, rows - 3), rng.integers(-5, cols - 3)
+        changed[:, max(r, 0):max(r + 8, 0), max(c, 0):max(c + 3, 0)] = rng.random((k, 1, 1))
+        boxes.append((r, r + 8, c, c + 3))
+    fresh = PrefixMoments(changed, block)
+    by_blocks = PrefixMoments(maps, block)
+    ids = by_blocks.block_ids(boxes)
+    by_blocks.update_blocks(ids, changed[:, *by_blocks.block_pixels(ids)])
+    by_rows = PrefixMoments(maps, block)
+    rows_changed = np.flatnonzero((changed != maps).any(axis=(0, 2)))
+    by_rows.update_rows(rows_changed, changed[:, rows_changed])
+    for pm in (by_blocks, by_rows):
+        np.testing.assert_array_equal(pm.table, fresh.table)
+        np.testing.assert_array_equal(pm.offsets, fresh.offsets)
+    flat = PrefixMoments(changed)
+    for _ in range(3):
+        p = rng.uniform(-3, cols + 3, (9, 2))
+        a, b = cell_moments(fresh, p), cell_moments(flat, p)
+        np.testing.assert_allclose(a.mass, b.mass, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.centroid_px, b.centroid_px, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.cost_px, b.cost_px, rtol=1e-12)

@@ -166,3 +166,36 @@ def test_comm_graph_is_symmetric_within_radius():
     a = comm_adjacency(p, 256.0)
     assert a[0, 1] and a[1, 0] and not a[0, 2] and a[1, 2] and not a[3].any()
     assert not a.diagonal().any() and (a == a.T).all()
+
+
+def test_weighted_window_cache_and_change_log_follow_the_maps():
+    """weighted_window serves a cache: after new observations and new weights it still equals the
+    weighted maps bit for bit; changes_since covers every changed pixel."""
+    rng = np.random.default_rng(4)
+    fields = rng.random((3, 96, 96)).astype(np.float32)
+    maps = ObservationMaps(3, 96, 16)
+    w = np.array([0.2, 0.3, 0.5])
+    version = maps.version
+    for step in range(40):
+        before = maps.importance.copy()
+        maps.integrate(sense(fields, rng.integers(-10, 106, 2), 16))
+        if step % 7 == 3:
+            w = rng.dirichlet(np.ones(3))
+        oc, orow = rng.integers(-20, 90, 2)
+        win = maps.weighted_window(w, oc, orow, 40, 30)
+        direct = np.zeros((30, 40), np.float32)
+        r0, c0 = max(orow, 0), max(oc, 0)
+        r1, c1 = min(orow + 30, 96), min(oc + 40, 96)
+        if r1 > r0 and c1 > c0:
+            direct[r0 - orow:r1 - orow, c0 - oc:c1 - oc] = maps.weighted(w, slice(r0, r1), slice(c0, c1))
+        np.testing.assert_array_equal(win, direct)
+        covered = np.zeros((96, 96), bool)
+        for b0, b1, d0, d1 in maps.changes_since(version):
+            covered[b0:b1, d0:d1] = True
+        assert covered[(maps.importance != before).any(axis=0)].all()
+        version = maps.version
+    # A bounded log: a version it no longer reaches back to gets None (callers then rescan rows).
+    maps._MAX_LOG = 4
+    for step in range(12):
+        maps.integrate(sense(fields, rng.integers(0, 96, 2), 16))
+    assert maps.changes_since(0) is None and maps.changes_since(maps.version) == []

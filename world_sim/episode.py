@@ -72,6 +72,7 @@ class Episode:
         self.team_maps = ObservationMaps(m, cfg.world.size_px, pad) if "team_maps" in needs else None
         self.dual = DualState(cfg, m, self.setup.thresholds, self.formulation)
         self.step_index = 0
+        self._sensed_px = None          # pixel each robot last sensed from
         self._sense()
         self._score()
         self.cost_ref = float(self._raw_costs.mean())
@@ -79,14 +80,22 @@ class Episode:
                                        self.positions.copy()))
 
     def _sense(self):
+        """Every robot senses and integrates (the maps the controller needs).  A robot still on the
+        pixel it sensed last reads the same window of the same static fields, which its maps and
+        the team's already hold: integrating it again changes nothing, so it is skipped."""
         cfg = self.cfg
+        if not self.robot_maps and self.team_maps is None:
+            return
         pixels = position_to_pixel(self.positions, cfg.world.resolution_m_per_px, cfg.world.size_px)
-        for i, px in enumerate(pixels):
-            obs = sense(self.world.fields, px, cfg.sensing.sensor_window_px)
+        last = self._sensed_px
+        fresh = np.ones(len(pixels), bool) if last is None else (pixels != last).any(axis=1)
+        for i in np.flatnonzero(fresh):
+            obs = sense(self.world.fields, pixels[i], cfg.sensing.sensor_window_px)
             if self.robot_maps:
                 self.robot_maps[i].integrate(obs)
             if self.team_maps is not None:
                 self.team_maps.integrate(obs)
+        self._sensed_px = pixels
 
     def _score(self):
         res = self.cfg.world.resolution_m_per_px

@@ -23,30 +23,49 @@ import torch
 from scipy.spatial import Delaunay, QhullError
 
 _BIG = np.float64(2**40)
+_NOISE = 8.0 * np.finfo(np.float64).eps
 
 
 class PrefixMoments:
     """Per-row prefix sums of phi, x*phi and x^2*phi for a stack of K maps of shape (rows, cols).
 
-    ``table`` has shape (3K, rows*(cols+1)): rows 0..K-1 hold S0 of each map, then S1, then S2;
-    entry r*(cols+1) + c is the sum over columns < c of row r.  x is measured from the grid's
-    centre column in pixels, to keep the second moments well scaled.  Prefix sums are linear in
-    phi, so a weighted field's moments are the weighted moments.
+    Each row is cut into blocks of ``block`` columns (W; one block of the whole row by default).
+    ``table`` (shape (rows*nb*(W+1), 3K)) holds the sums within a block: entry
+    [(r*nb + b)*(W+1) + j, m*K + k] is the sum of x^m phi_k over columns bW .. bW+j-1 of row r;
+    ``offsets`` (shape (rows*(nb+1), 3K)) holds, at r*(nb+1) + b, the sum over all columns before
+    block b: the running sum of the block totals.  The sum over columns < c is offsets + table at
+    c's block and place in it; with one block the offsets are zero and the table is the plain row
+    prefix sum.  x is measured from the grid's centre column in pixels, to keep the second moments
+    well scaled.  Prefix sums are linear in phi, so a weighted field's moments are the weighted
+    moments.  The 3K moments of an entry are adjacent in memory: a cell pass gathers a few table
+    rows per (robot, row) pair, not 6K scattered numbers.
 
-    The sums run in torch (float64), about 4x numpy's speed here.  ``update`` refills the same
-    buffers: fresh 100 MB allocations per step would cost more in page faults than the sums.
+    ``update_rows`` refills whole rows, ``update_blocks`` only the blocks that changed: with
+    blocks, the thin strip of new world that a step reveals costs a few blocks per row, not whole
+    rows.  Every entry is computed the same way however it is reached, so a full ``update`` and any
+    sequence of partial refills to the same maps give the same table, bit for bit.
+
+    The sums run in torch (float64) through fixed scratch buffers: fresh 100 MB allocations per
+    step would cost more in page faults than the sums.
     """
 
-    def __init__(self, maps: np.ndarray):
+    _CHUNK_PX = 65536       # values per map and pass (bounded scratch)
+
+    def __init__(self, maps: np.ndarray, block: int | None = None):
         maps = self._check(maps)
         k, rows, cols = maps.shape
         self.num_maps, self.rows, self.cols = k, rows, cols
+        self.block = w = cols if block is None else max(1, min(int(block), cols))
+        self.num_blocks = nb = -(-cols // w)
         self.x_offset = cols / 2.0
-        self._x = torch.arange(cols, dtype=torch.float64) - self.x_offset
-        self._phi = torch.empty((k, rows, cols), dtype=torch.float64)
-        self._work = torch.empty((k, rows, cols), dtype=torch.float64)
-        self._table = torch.zeros((3, k, rows, cols + 1), dtype=torch.float64)
-        self.table = self._table.numpy().reshape(3 * k, rows * (cols + 1))
+        self._x = torch.arange(nb * w, dtype=torch.float64) - self.x_offset     # padding columns hold phi = 0
+        chunk = min(max(self._CHUNK_PX // w, nb), rows * nb)           # blocks per pass, >= one row
+        self._scratch = (torch.empty((k, chunk, w), dtype=torch.float64),
+                         torch.empty((3, k, chunk, w), dtype=torch.float64))
+        self._table = torch.zeros((rows * nb, w + 1, 3, k), dtype=torch.float64)
+        self._offsets = torch.zeros((rows, nb + 1, 3 * k), dtype=torch.float64)
+        self.table = self._table.numpy().reshape(rows * nb * (w + 1), 3 * k)
+        self.offsets = self._offsets.numpy().reshape(rows * (nb + 1), 3 * k)
         self.update(maps)
 
     @staticmethod
@@ -58,33 +77,102 @@ class PrefixMoments:
             raise ValueError(f"maps must have shape (K, rows, cols), got {maps.shape}")
         return maps
 
+    def _blocks(self, maps: np.ndarray) -> torch.Tensor:
+        """(K, R, cols) -> (K, R*nb, W) blocks, zero-padded on the right."""
+        t = torch.from_numpy(np.ascontiguousarray(maps))
+        pad = self.num_blocks * self.block - self.cols
+        if pad:
+            t = torch.nn.functional.pad(t, (0, pad))
+        return t.reshape(self.num_maps, -1, self.block)
+
     def update(self, maps: np.ndarray) -> "PrefixMoments":
         maps = self._check(maps)
         if maps.shape != (self.num_maps, self.rows, self.cols):
             raise ValueError(f"maps shape {maps.shape} differs from the table's "
                              f"{(self.num_maps, self.rows, self.cols)}")
-        self._phi.copy_(torch.from_numpy(np.ascontiguousarray(maps)))
-        for moment in range(3):
-            if moment:
-                self._phi.mul_(self._x)                 # phi, then x phi, then x^2 phi
-            torch.cumsum(self._phi, dim=2, out=self._work)
-            self._table[moment, :, :, 1:].copy_(self._work)
+        step = self._scratch[0].shape[1] // self.num_blocks        # whole rows per pass
+        for r in range(0, self.rows, step):
+            n = min(step, self.rows - r) * self.num_blocks
+            self._fill(range(r * self.num_blocks, r * self.num_blocks + n), self._blocks(maps[:, r:r + step]))
+        self._fill_offsets(np.arange(self.rows))
         return self
 
     def update_rows(self, rows: np.ndarray, row_maps: np.ndarray) -> "PrefixMoments":
-        """Refill only the given rows; row_maps (K, len(rows), cols) are those rows' new values."""
+        """Refill the given rows; row_maps (K, len(rows), cols) are those rows' new values."""
         rows = np.asarray(rows, dtype=np.int64)
         if row_maps.shape != (self.num_maps, len(rows), self.cols):
             raise ValueError(f"row_maps shape {row_maps.shape} != {(self.num_maps, len(rows), self.cols)}")
         if len(rows) == 0:
             return self
-        idx = torch.from_numpy(rows)
-        phi = torch.from_numpy(np.ascontiguousarray(row_maps)).to(torch.float64)
+        nb = self.num_blocks
+        ids = (rows[:, None] * nb + np.arange(nb)).ravel()
+        values = self._blocks(row_maps)
+        step = self._scratch[0].shape[1]
+        for s in range(0, len(ids), step):
+            self._fill(ids[s:s + step], values[:, s:s + step])
+        self._fill_offsets(rows)
+        return self
+
+    def block_ids(self, boxes) -> np.ndarray:
+        """Sorted ids (row * num_blocks + block) of the blocks that meet any of the half-open boxes
+        (row0, row1, col0, col1)."""
+        hit = np.zeros((self.rows, self.num_blocks), bool)
+        for r0, r1, c0, c1 in boxes:
+            r0, r1, c0, c1 = max(r0, 0), min(r1, self.rows), max(c0, 0), min(c1, self.cols)
+            if r1 > r0 and c1 > c0:
+                hit[r0:r1, c0 // self.block:(c1 - 1) // self.block + 1] = True
+        return np.flatnonzero(hit)
+
+    def block_pixels(self, ids: np.ndarray):
+        """Row (P, 1) and column (P, W) indices of the pixels of blocks ``ids``, to index a map with
+        (columns past the map's edge repeat its last column; ``update_blocks`` zeroes them)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        cols = (ids % self.num_blocks * self.block)[:, None] + np.arange(self.block)
+        return (ids // self.num_blocks)[:, None], np.minimum(cols, self.cols - 1)
+
+    def update_blocks(self, ids: np.ndarray, values: np.ndarray) -> "PrefixMoments":
+        """Refill the blocks ``ids`` (sorted, unique; see ``block_ids``) from their new values
+        (K, len(ids), W), e.g. ``maps[:, *block_pixels(ids)]``; the other blocks must be unchanged."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if values.shape != (self.num_maps, len(ids), self.block):
+            raise ValueError(f"values shape {values.shape} != {(self.num_maps, len(ids), self.block)}")
+        if len(ids) == 0:
+            return self
+        values = torch.from_numpy(np.ascontiguousarray(values))
+        pad = self.num_blocks * self.block - self.cols
+        if pad:
+            values = values.clone()
+            values[:, ids % self.num_blocks == self.num_blocks - 1, self.block - pad:] = 0
+        step = self._scratch[0].shape[1]
+        for s in range(0, len(ids), step):
+            self._fill(ids[s:s + step], values[:, s:s + step])
+        self._fill_offsets(np.unique(ids // self.num_blocks))
+        return self
+
+    def _fill(self, ids, values: torch.Tensor) -> None:
+        """Within-block sums of (row, block) pairs ``ids`` (an array, or a range of consecutive
+        ids) from their values (K, len(ids), W)."""
+        nb, w, n = self.num_blocks, self.block, len(ids)
+        v, out = self._scratch[0][:, :n], self._scratch[1][:, :, :n]
+        v.copy_(values)
+        x = self._x if nb == 1 else self._x.view(nb, w)[torch.from_numpy(np.asarray(ids) % nb)]   # (W,) / (n, W)
         for moment in range(3):
             if moment:
-                phi = phi * self._x
-            self._table[moment, :, idx, 1:] = torch.cumsum(phi, dim=2)
-        return self
+                v.mul_(x)                               # phi, then x phi, then x^2 phi
+            torch.cumsum(v, dim=2, out=out[moment])
+        if isinstance(ids, range):
+            self._table[ids.start:ids.stop, 1:].copy_(out.permute(2, 3, 0, 1))
+        else:
+            self._table.numpy()[ids, 1:] = out.numpy().transpose(2, 3, 0, 1)
+
+    def _fill_offsets(self, rows: np.ndarray) -> None:
+        """Running sums of the block totals of the given rows (sequential, so bit-reproducible)."""
+        nb, w = self.num_blocks, self.block
+        if nb == 1:
+            return                                      # one block: the offsets stay zero
+        rows = np.asarray(rows, dtype=np.int64)
+        totals = self._table.numpy().reshape(self.rows, nb, w + 1, -1)[rows, :, w]    # (R, nb, 3K)
+        self._offsets.numpy()[rows, 1:] = np.cumsum(totals, axis=1)
 
 
 @dataclass
@@ -134,19 +222,36 @@ def _pack(mask: np.ndarray, const: np.ndarray, dy: np.ndarray, denom: np.ndarray
     return out_c, out_dy, out_den
 
 
-def _min_bound(out: np.ndarray, rows: np.ndarray, const, dy, denom, strict: bool) -> None:
-    """out = min(out, min_j u_j), u_j the largest integer with u <= t_j (u < t_j when strict)."""
-    # Layout (K, R, N); the min runs as K slab-wise minimums (numpy's axis-0 reduce is slow here).
-    t = (2.0 * dy.T)[:, None, :] * rows[None, :, None]
-    np.subtract(const.T[:, None, :], t, out=t)
-    np.divide(t, denom.T[:, None, :], out=t)   # one rounding: exact wherever the inputs are
-    if strict:
-        np.ceil(t, out=t)
-        t -= 1.0
-    else:
-        np.floor(t, out=t)
-    for slab in t:
-        np.minimum(out, slab, out=out)
+def _min_ratio(out: np.ndarray, rows: np.ndarray, const, dy, denom) -> None:
+    """out = min(out, min_j t_j) with t_j = (const_j - 2 dy_j r) / denom_j, layout (R, N).
+
+    One rounding per t_j: exact wherever the inputs are.  Slab by slab, in cache.
+    """
+    t = np.empty_like(out)
+    dy2 = 2.0 * dy
+    for j in range(const.shape[1]):
+        np.multiply(dy2[:, j], rows[:, None], out=t)
+        np.subtract(const[:, j], t, out=t)
+        np.divide(t, denom[:, j], out=t)
+        np.minimum(out, t, out=out)
+
+
+def _bound(rows: np.ndarray, mask, const, dy, denom, strict) -> np.ndarray:
+    """min_j u_j over the masked constraints of each robot, u_j the largest integer with u <= t_j
+    (u < t_j for strict ones).  floor and ceil - 1 are monotone, so they apply to min_j t_j."""
+    out = np.full((len(rows), len(mask)), _BIG)
+    for is_strict in (False, True):
+        m = mask & (strict == is_strict)
+        if m.any():
+            t = np.full_like(out, _BIG)
+            _min_ratio(t, rows, *_pack(m, const, dy, denom))
+            if is_strict:
+                np.ceil(t, out=t)
+                t -= 1.0
+            else:
+                np.floor(t, out=t)
+            np.minimum(out, t, out=out)
+    return out
 
 
 def intervals_against(p: np.ndarray, rows: np.ndarray, nbr: np.ndarray, cols: int, owners=None):
@@ -170,14 +275,9 @@ def intervals_against(p: np.ndarray, rows: np.ndarray, nbr: np.ndarray, cols: in
     valid = nbr != i_idx
     denom = np.where(a == 0, 1.0, 2.0 * np.abs(a))
     rows_f = rows.astype(np.float64)
-    hi = np.full((len(rows), n), _BIG)
-    lo = np.full((len(rows), n), _BIG)        # holds -lo until the end
     # a > 0 bounds u from above; a < 0 bounds -u from above with the same num / |2a|.
-    for side, out in ((a > 0, hi), (a < 0, lo)):
-        for is_strict in (False, True):
-            mask = valid & side & (strict == is_strict)
-            if mask.any():
-                _min_bound(out, rows_f, *_pack(mask, const, dy, denom), is_strict)
+    hi = _bound(rows_f, valid & (a > 0), const, dy, denom, strict)
+    lo = _bound(rows_f, valid & (a < 0), const, dy, denom, strict)      # holds -lo until the end
     level = valid & (a == 0)
     if level.any():
         # Same column: the constraint keeps or drops whole rows.
@@ -189,6 +289,43 @@ def intervals_against(p: np.ndarray, rows: np.ndarray, nbr: np.ndarray, cols: in
         hi[dead] = -1.0
     lo = np.maximum(-lo, 0.0)
     hi = np.minimum(hi, cols - 1.0)
+    return lo.astype(np.int64), hi.astype(np.int64)
+
+
+def local_intervals(local: np.ndarray, count: np.ndarray, size: int):
+    """Row intervals of each robot's cell among itself and its neighbours, inside its own window.
+
+    local: (N, 1 + K, 2) pixel-centre coordinates in each robot's window (col, row), the robot
+    first, then its neighbours; entries past 1 + count[i] are padding.  Returns lo, hi of shape
+    (N, size) (int64; empty rows have lo > hi).  Every window row of every robot in one pass: the
+    same per-element arithmetic as ``intervals_against`` with the robot as owner 0, so ties go to
+    the robot itself (no constraint is strict) and one robot alone gets the same integers.
+    """
+    n, k1, _ = local.shape
+    x, y = local[:, :1, 0], local[:, :1, 1]
+    xj, yj = local[:, 1:, 0], local[:, 1:, 1]
+    valid = np.arange(k1 - 1)[None, :] < count[:, None]
+    a = xj - x                                  # (N, K)
+    dy = yj - y
+    const = a * (x + xj) + dy * (y + yj)
+    denom = np.where(a == 0, 1.0, 2.0 * np.abs(a))
+    rows_f = np.arange(size, dtype=np.float64)
+    hi = np.full((n, size), _BIG)
+    lo = np.full((n, size), _BIG)               # holds -lo until the end
+    for side, out in ((a > 0, hi), (a < 0, lo)):
+        mask = valid & side
+        if mask.any():
+            _min_ratio(out.T, rows_f, *_pack(mask, const, dy, denom))      # (R, N) views
+            np.floor(out, out=out)
+    level = valid & (a == 0)
+    if level.any():
+        ii, kk = np.nonzero(level)
+        num = const[ii, kk][:, None] - (2.0 * dy[ii, kk])[:, None] * rows_f[None, :]   # (L, R)
+        dead = np.zeros((n, size), bool)
+        np.logical_or.at(dead, ii, num < 0)
+        hi[dead] = -1.0
+    lo = np.maximum(-lo, 0.0)
+    hi = np.minimum(hi, size - 1.0)
     return lo.astype(np.int64), hi.astype(np.int64)
 
 
@@ -225,6 +362,21 @@ def cell_intervals(positions_px: np.ndarray, rows: int, cols: int):
     return lo, hi
 
 
+def _interval_sums(prefix: PrefixMoments, row: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Sums (P, 3K) over columns lo..hi of each given row, and the S0 prefix sums at hi + 1 (P, K)."""
+    nb, w, k = prefix.num_blocks, prefix.block, prefix.num_maps
+    b_lo, b_hi = lo // w, hi // w
+    base = row * nb
+    at_lo = np.take(prefix.table, (base + b_lo) * (w + 1) + (lo - b_lo * w), axis=0)
+    at_hi = np.take(prefix.table, (base + b_hi) * (w + 1) + (hi - b_hi * w + 1), axis=0)
+    if nb == 1:                                 # no offsets: the plain row prefix sums
+        return at_hi - at_lo, at_hi[:, :k]
+    off_lo = np.take(prefix.offsets, row * (nb + 1) + b_lo, axis=0)
+    off_hi = np.take(prefix.offsets, row * (nb + 1) + b_hi, axis=0)
+    s = (off_hi - off_lo) + (at_hi - at_lo)
+    return s, off_hi[:, :k] + at_hi[:, :k]
+
+
 def cell_moments(prefix: PrefixMoments, positions_px: np.ndarray, intervals=None) -> CellMoments:
     """Cell masses, centroids and the coverage cost of every map in ``prefix`` (pixel units)."""
     p = np.asarray(positions_px, dtype=np.float64)
@@ -232,15 +384,12 @@ def cell_moments(prefix: PrefixMoments, positions_px: np.ndarray, intervals=None
     lo, hi = intervals if intervals is not None else cell_intervals(p, rows, cols)
     # Only the (robot, row) pairs whose interval is non-empty, robot-major.
     robot, row = np.nonzero((hi >= lo).T)
-    start = row * (cols + 1) + lo[row, robot]
-    end = row * (cols + 1) + hi[row, robot] + 1
-    at_end = np.take(prefix.table, end, axis=1)
-    s = at_end - np.take(prefix.table, start, axis=1)
+    s, at_end = _interval_sums(prefix, row, lo[row, robot], hi[row, robot])
     # A difference of prefix sums below their rounding error is an empty (zero-mass) interval;
     # left as noise it would send a robot to a meaningless centroid.
-    noise = s[:k] <= 8.0 * np.finfo(np.float64).eps * np.abs(at_end[:k])
-    s.reshape(3, k, -1)[:, noise] = 0.0
-    s = s.T                                                     # (P, 3K): S0 | S1 | S2 per row
+    noise = s[:, :k] <= _NOISE * np.abs(at_end)
+    if noise.any():
+        s.reshape(-1, 3, k).transpose(1, 0, 2)[:, noise] = 0.0     # all three moments of those
     y = (row - rows / 2.0)[:, None]                             # from the centre row: well scaled
     ys0 = y * s[:, :k]
     per_pair = np.concatenate([s, ys0, y * ys0], axis=1)        # (P, 5K)
