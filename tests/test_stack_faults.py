@@ -155,6 +155,23 @@ def test_delayed_gnn_on_the_stack_equals_the_in_process_delayed_filter(tmp_path,
     assert edges > 0
 
 
+def test_delayed_gnn_in_real_time_keeps_the_control_rate(tmp_path, small_config, random_model):
+    """Real time (world_sim at a fixed rate, robots on the newest state): with the delayed GNN a step is
+    two network rounds, so the robots answer (nearly) every step and move."""
+    steps = 15
+    shm_before = _shm()
+    out = tmp_path / "realtime_delayed"
+    _launch(out, small_config, "lpac", steps, extra=["--model", str(random_model), "--gnn", "delayed", "--realtime",
+                                                     "--rate-hz", "4"])
+    summary = _check_hygiene(out, shm_before)
+    assert not summary["lockstep"] and 2.5 < summary["steps_per_s"] < 5.5, summary["steps_per_s"]
+    tr = _traces(out)
+    acted = [len(tr[i]) for i in range(N)]
+    assert min(acted) >= steps - 3, acted                     # a step is dropped only when the world moved on
+    pos = np.array([r["positions_m"] for r in _rows(out)])
+    assert np.abs(pos[-1] - pos[0]).max() > 1.0
+
+
 def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_config):
     """SIGKILL the coordinator after its first update; the launcher restarts it; it re-publishes its
     last update and continues from the cost history.  Robots wait for the due update, so the run is
