@@ -351,6 +351,7 @@ class RobotNode(Node):
                 self.ready = True
                 self._announce_ready()
                 self.get_logger().info(f"ready after {time.monotonic() - self.t_created:.2f} s")
+                self._advance()     # a robot joining a running episode may hold its step's inputs already
             elif time.monotonic() - getattr(self, "_last_wait_log", self.t_created) > 10.0:
                 self._last_wait_log = time.monotonic()
                 self.get_logger().info(f"waiting for discovery: {r} (beacon needs {self.n})")

@@ -87,6 +87,7 @@ def test_a_dead_robot_that_restarts_is_live_again_from_the_next_step():
     ls.report(0, 1, [0.0, 0.0])
     ls.report(2, 1, [0.0, 0.0])
     assert ls.complete()
+    assert ls.admit_revived(2) == [1] and ls.live.all()   # before step 2's state goes out
     ls.begin(2, now=2.0)
     assert ls.live.all() and ls.missing() == [0, 1, 2] and ls.revived == {1: [2]}
     with pytest.raises(LockstepError, match="revive robot 5"):

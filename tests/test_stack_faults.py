@@ -194,13 +194,15 @@ def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_c
     assert not np.array_equal(ref[19].lam, ref[20].lam)        # an update came from the restarted one
 
 
-def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config):
-    steps = 40
+@pytest.mark.parametrize("step_timeout_s,steps", [("20", 40), ("1", 400)], ids=["in_time", "marked_dead_first"])
+def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_timeout_s, steps):
     shm_before = _shm()
     out = tmp_path / "robot_restart"
     # world_sim waits up to 20 s for the step's command: time for the restarted process (a fresh
-    # interpreter) to come up and answer the step, so the episode goes on with all six.
-    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--step-timeout-s", "20"], "robot_2", 8)
+    # interpreter) to come up and answer the step, so the episode goes on with all six.  (If it takes
+    # longer, world_sim marks it dead and takes it back once it reports ready: checked below.)
+    # With a 1 s timeout it is marked dead first and taken back once it reports ready.
+    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--step-timeout-s", step_timeout_s], "robot_2", 8)
     summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["robot_2#0"])
     assert list(summary["respawned"]) == ["robot_2"]
     rows = _rows(out)
@@ -217,8 +219,11 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config):
     pos = np.array([r["positions_m"] for r in rows]).reshape(-1, N, 2)
     assert np.abs(pos[-1, 2] - pos[joined, 2]).max() > 1.0                     # it moves again
     world = json.loads((out / "world_sim_summary.json").read_text())
+    if step_timeout_s == "1":
+        assert "2" in world["dead"], world
     if "2" in world["dead"]:                     # marked dead before it came back: revived later
         assert world["revived"]["2"][0] > world["dead"]["2"]
+        assert all(2 in r["live"] for r in rows[world["revived"]["2"][-1]:])
 
 
 def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config, random_model):

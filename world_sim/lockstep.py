@@ -58,10 +58,7 @@ class Lockstep:
         if step != self.step + 1:
             raise LockstepError(f"step {step} does not follow step {self.step}")
         self.step = step
-        for i in sorted(self._revive):
-            self.live[i] = True
-            self.revived.setdefault(int(i), []).append(step)
-        self._revive.clear()
+        self.admit_revived(step)
         timeout = self.first_timeout_s if (step == 0 and self.first_timeout_s is not None) else self.timeout_s
         self.deadline = now + timeout
         self._commands = {}
@@ -128,6 +125,16 @@ class Lockstep:
             return False
         self._revive.add(robot)
         return True
+
+    def admit_revived(self, step: int) -> list[int]:
+        """Make the revived robots live from ``step`` (call before publishing that step's state, so
+        they get its observation; ``begin`` calls it too)."""
+        admitted = sorted(self._revive)
+        for i in admitted:
+            self.live[i] = True
+            self.revived.setdefault(int(i), []).append(int(step))
+        self._revive.clear()
+        return admitted
 
     def velocities(self) -> np.ndarray:
         if not self.complete():

@@ -202,6 +202,8 @@ class WorldSimNode(Node):
     def _publish_state(self):
         """Publish the state at self.step; open the step for commands unless it is the last."""
         t, cfg = self.step, self.cfg
+        if self.lockstep_mode:
+            self.book.admit_revived(t)       # live in this step's tick, observations and scores
         for i in self.external:           # a real robot is where its driver says it is
             if i in self.external_pose:
                 self.positions[i] = self.external_pose[i][0]
