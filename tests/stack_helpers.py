@@ -114,3 +114,16 @@ def _traces(out: Path):
         lines = [json.loads(x) for x in (out / f"robot_{i}.trace.jsonl").read_text().splitlines()]
         tr[i] = {r["step"]: r for r in lines if not r.get("final")}
     return tr
+
+
+def _interrupt(proc, domain, timeout_s: float = 60.0) -> str:
+    """Ctrl-C a background launcher (as a user would), reap it, free its domain; returns its stderr."""
+    try:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        domain.release()
+    return err

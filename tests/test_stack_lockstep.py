@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _launch, _leaked_shm, _shm, _traces  # noqa: F401
+from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _interrupt, _launch, _leaked_shm, _shm, _traces  # noqa: F401
 from scripts import ros_env  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 
@@ -169,13 +169,8 @@ def test_ctrl_c_stops_every_process(tmp_path, small_config):
                 break
             time.sleep(0.2)
         assert proc.poll() is None, proc.communicate()
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        domain.release()
+        err = _interrupt(proc, domain)
     assert proc.returncode == 130, err
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]

@@ -20,7 +20,7 @@ if str(REPO) not in sys.path:
 
 from scripts import ros_env  # noqa: E402
 from scripts import topics  # noqa: E402
-from tests.stack_helpers import SMALL, _alive, _leaked_shm, _shm  # noqa: E402
+from tests.stack_helpers import SMALL, _alive, _interrupt, _leaked_shm, _shm  # noqa: E402
 
 TOOL = str(REPO / "scripts" / "topics.py")
 
@@ -219,13 +219,8 @@ def test_inspect_a_running_swarm(tmp_path):
             ["info", "/robot_0/pose", "-v"],
             ["hz", "/coverage/costs", "--window", "5"])
         assert proc.poll() is None, "the swarm ended while it was inspected"
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        domain.release()
+        err = _interrupt(proc, domain)
     assert proc.returncode == 130, err
     weights = [float(v) for v in _ok(lam).splitlines()[0].strip("[]").split(", ")]
     assert len(weights) >= 1 and all(w >= 0 for w in weights)
