@@ -438,7 +438,11 @@ class RobotNode(Node):
             # makes it live from a next step.
             self.get_logger().warning(f"marked dead by world_sim at step {step}; announcing readiness again")
             self._announce_ready()
-            self.last_done = step
+            # It cannot act on a state it is not live in: go to the first later one it is live in.
+            later = [s for s in sorted(self.ticks) if s > step and self.id in self.ticks[s].live]
+            self.last_done = later[0] - 1 if later else max(self.ticks)
+            if later:
+                self._try_start()
             return
         self.cur, self.phase, self.phase_t0 = step, "beacon", time.monotonic()
         self.pos = pose.copy()          # this step's position, fixed for the whole step
@@ -558,6 +562,18 @@ class RobotNode(Node):
             rounds = self.step_rounds
             self.stats["round_s"] += rounds
         self.stats["step_s"].append(time.monotonic() - self.step_t0)
+        if self.trace is not None:
+            self._write_trace(self._step_record(step, v, rounds))
+        self.exchange = None
+        self.last_done, self.cur, self.phase = step, None, "idle"
+        for old in [s for s in self.poses if s < step]:
+            del self.poses[old]
+        for old in [s for s in self.ticks if s < step]:
+            del self.ticks[old]
+        self._advance()
+
+    def _step_record(self, step: int, v: np.ndarray, rounds: list) -> dict:
+        """The trace line of a finished step (the tests and the benchmark read these)."""
         rec = {"step": step, "pos": self.pos.tolist(), "neighbours": self.neighbours,
                "subs": self.sub_state["held"], "max_sub_dist": self.sub_state["max_dist"],
                "sub_created": self.sub_state["created"], "sub_dropped": self.sub_state["dropped"],
@@ -569,14 +585,7 @@ class RobotNode(Node):
                "beacon_s": self.stats["beacon_s"][-1], "step_s": self.stats["step_s"][-1], "round_s": rounds}
         if self.trace_inputs and self.controller == "lpac":
             rec["input"] = self.last_input.ravel().tolist()
-        self._write_trace(rec)
-        self.exchange = None
-        self.last_done, self.cur, self.phase = step, None, "idle"
-        for old in [s for s in self.poses if s < step]:
-            del self.poses[old]
-        for old in [s for s in self.ticks if s < step]:
-            del self.ticks[old]
-        self._advance()
+        return rec
 
     def _write_trace(self, rec: dict):
         if self.trace is not None:

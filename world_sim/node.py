@@ -136,11 +136,7 @@ class WorldSimNode(Node):
             self.ready_robots.add(i)
             if self.started and not self.book.live[i] and self._external_fresh(i):
                 # A robot process restarted: live again from the next step (its maps start empty).
-                if self.lockstep_mode:
-                    self.book.revive(i)
-                else:
-                    self.book.live[i] = True
-                    self.book.revived.setdefault(i, []).append(self.step + 1)
+                self.book.revive(i)
                 self.get_logger().warning(f"robot {i} is back (ready again); live from step {self.step + 1}")
 
     def _external_fresh(self, i: int) -> bool:
@@ -202,8 +198,7 @@ class WorldSimNode(Node):
     def _publish_state(self):
         """Publish the state at self.step; open the step for commands unless it is the last."""
         t, cfg = self.step, self.cfg
-        if self.lockstep_mode:
-            self.book.admit_revived(t)       # live in this step's tick, observations and scores
+        self.book.admit_revived(t)           # live in this step's tick, observations and scores
         for i in self.external:           # a real robot is where its driver says it is
             if i in self.external_pose:
                 self.positions[i] = self.external_pose[i][0]
