@@ -65,6 +65,7 @@ def bench_one(n: int, args, model: str | None) -> dict:
     s = json.loads((out / "launch_summary.json").read_text())
     rounds, beacons, degrees = _traces(out, n)
     mem = s["memory_kib"]
+    cpu = s["cpu_ms_per_step"]
     robot_rss = [mem[f"robot_{i}"].get("rss_kib", np.nan) for i in range(n)]
     robot_pss = [mem[f"robot_{i}"].get("pss_kib", np.nan) for i in range(n)]
     row = {"robots": n, "steps": args.steps, "steps_per_s": s["steps_per_s"], "discovery_s": s["discovery_s"],
@@ -77,6 +78,10 @@ def bench_one(n: int, args, model: str | None) -> dict:
            "world_sim_pss_mib": mem["world_sim"].get("pss_kib", 0) / 1024,
            "dual_pss_mib": mem["dual_coordinator"].get("pss_kib", 0) / 1024,
            "total_pss_mib": sum(m.get("pss_kib", 0) for m in mem.values()) / 1024,
+           "world_sim_cpu_ms_per_step": cpu["world_sim"],
+           "robot_cpu_ms_per_step": float(np.median([cpu[f"robot_{i}"] for i in range(n)])),
+           # share of all cores busy in our processes during the steady steps (1.0: CPU-bound)
+           "cpu_busy": sum(cpu.values()) * s["steps_per_s"] / 1e3 / os.cpu_count(),
            "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
     print(json.dumps(row), flush=True)
     return row
@@ -116,13 +121,15 @@ def main():
         rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
     (out / "bench.json").write_text(json.dumps(rows, indent=2))
     lines = ["| robots | steps/s | round median (ms) | round p99 (ms) | beacon median (ms) | mean degree | "
-             "discovery (s) | robot RSS / PSS (MiB) | world_sim PSS (MiB) | total PSS (MiB) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "discovery (s) | CPU per step: world_sim / robot (ms) | cores busy | robot RSS / PSS (MiB) | "
+             "world_sim PSS (MiB) | total PSS (MiB) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
     for r in rows:
         lines.append(f"| {r['robots']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} | {f(r['round_p99_ms'])} | "
                      f"{r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | {r['discovery_s']:.1f} | "
+                     f"{r['world_sim_cpu_ms_per_step']:.0f} / {r['robot_cpu_ms_per_step']:.0f} | {r['cpu_busy']:.0%} | "
                      f"{r['robot_rss_mib']:.0f} / {r['robot_pss_mib']:.0f} | {r['world_sim_pss_mib']:.0f} | "
                      f"{r['total_pss_mib']:.0f} |")
     (out / "bench.md").write_text("\n".join(lines) + "\n")

@@ -265,6 +265,15 @@ def memory_kib(pid: int) -> dict:
     return out
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used so far (/proc/<pid>/stat), NaN once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 _RCLPY_USED = False     # set once this process has initialised rclpy: forking it afterwards is unsafe
 
 
@@ -451,6 +460,7 @@ def launch(args) -> dict:
             bar = tqdm(total=args.steps, desc=f"ros {args.controller} {args.formulation} N={args.robots}")
         rows, last_progress = 0, time.monotonic()
         t_first = None
+        cpu_at_step1: dict = {}
         reported: set = set()
         while rows < args.steps + 1:
             rows_now = recorder.spin(0.05)
@@ -462,6 +472,8 @@ def launch(args) -> dict:
                 if bar is not None:
                     bar.update((rows_now - 1) - bar.n)
                     bar.set_postfix(max_cost=f"{recorder.last_costs.max():.3f}")
+                if rows_now >= 2 and not cpu_at_step1:
+                    cpu_at_step1 = {c.name: cpu_s(c.pid) for c in stack.children}
                 rows, last_progress = rows_now, now
             summary["rows_written"] = rows
             for k, c in enumerate(stack.children):
@@ -505,6 +517,9 @@ def launch(args) -> dict:
         span = (wall[-1] - wall[1], args.steps - 1) if args.steps >= 2 else (wall[-1] - wall[0], args.steps)
         summary["steps_per_s"] = span[1] / span[0] if span[0] > 0 else float("inf")
         summary["memory_kib"] = {c.name: memory_kib(c.pid) for c in stack.children}
+        # CPU over the same span as steps_per_s: where the machine's time goes per step
+        summary["cpu_ms_per_step"] = {c.name: 1e3 * (cpu_s(c.pid) - cpu_at_step1.get(c.name, float("nan"))) / span[1]
+                                      for c in stack.children}
         summary["final_max_cost"] = float(recorder.last_costs.max())
         summary["dead_robots"] = [c.name for c in stack.children[2:] if c.poll() is not None]
         summary["stop_reason"] = "completed"

@@ -190,7 +190,11 @@ def test_plain_twist_commands_give_the_same_run(tmp_path, small_config):
     shm_before = _shm()
     out = tmp_path / "twist"
     _launch(out, small_config, "dcvt", 12, extra=["--cmd-vel-type", "twist"])
-    _check_hygiene(out, shm_before)
+    summary = _check_hygiene(out, shm_before)
+    # CPU per steady step, for every process the run started (bench_stack's CPU columns)
+    cpu = summary["cpu_ms_per_step"]
+    assert set(cpu) == set(json.loads((out / "pids.json").read_text())), cpu
+    assert all(np.isfinite(v) and v >= 0 for v in cpu.values()) and cpu["world_sim"] > 0, cpu
     cfg = load_config(out / "config.toml")
     records = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg)).run()
     rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
