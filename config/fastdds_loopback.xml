@@ -3,7 +3,9 @@
   Fast DDS 2.14 profile that keeps all DDS traffic on this host (load it with
   FASTRTPS_DEFAULT_PROFILES_FILE; the FASTDDS_ name is ignored by 2.14).
   - builtin transports off: no multicast, nothing bound on external interfaces;
-  - SHM for same-host data, UDPv4 whitelisted to 127.0.0.1 for discovery/fallback;
+  - transports: SHM and UDPv4 whitelisted to 127.0.0.1. User data travels on UDPv4
+    127.0.0.1 because defaultUnicastLocatorList names only that locator: with SHM data
+    locators (that list removed) a 16-robot lockstep LPAC run here went 2.4-3.2 -> 1.4 steps/s;
   - maxInitialPeersRange 128: unicast discovery probes this many participant ports
     on 127.0.0.1 (the rmw default of 32 caps a domain at ~32 processes).
 -->

@@ -103,10 +103,11 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
         executor = EventsExecutor()
         executor.add_node(node)
         prof_dir = os.environ.get("COVERAGE_PROFILE_DIR")      # developer aid: cProfile each node
+        # (COVERAGE_PROFILE_CPU=1: main-thread CPU time; the default, wall time, counts waiting too)
         prof = None
         if prof_dir:
             import cProfile
-            prof = cProfile.Profile()
+            prof = cProfile.Profile(time.thread_time) if os.environ.get("COVERAGE_PROFILE_CPU") else cProfile.Profile()
             prof.enable()
         try:
             while not stop and not getattr(node, "finished", False):
