@@ -85,6 +85,7 @@ def main() -> int:
             cmd.publish(c)
 
     node.create_timer(0.1, burst)
+    print("injector: ready", flush=True)
     from rclpy.executors import SingleThreadedExecutor
     ex = SingleThreadedExecutor()
     ex.add_node(node)

@@ -70,9 +70,10 @@ def _alive(pid):
         return False
 
 
-def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), timeout=240, background=False, robots=N):
-    """Run scripts/launch_swarm.py in a domain of its own (claimed here, held for the run)."""
-    domain = ros_env.free_domain_id()
+def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), timeout=240, background=False, robots=N,
+            domain=None):
+    """Run scripts/launch_swarm.py in a domain of its own (claimed here unless given, held for the run)."""
+    domain = ros_env.free_domain_id() if domain is None else domain
     env = ros_env.ros_environment(domain)
     cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(robots), "--steps", str(steps),
            "--controller", controller, "--formulation", "fair", "--out", str(out), "--config", str(config),

@@ -236,18 +236,23 @@ def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config
     cfg = load_config(small_config, {"robots.num_robots": N})
     shm_before = _shm()
     out = tmp_path / "bad_input"
-    proc, domain = _launch(out, small_config, "lpac", steps, background=True,
-                           extra=["--model", str(random_model), "--trace-inputs"])
+    # The injector starts first, so that it is discovered and hears the step ticks from step 0 on
+    # (its past-step packets need the current step); a short run otherwise ends before it joins.
+    domain = ros_env.free_domain_id()
     inj = subprocess.Popen([sys.executable, str(REPO / "tests" / "inject_bad_input.py"), "--robots", str(N),
                             "--cmd-robot", "0", "--features", str(cfg.model.cnn_feature_dim),
                             "--size-m", str(cfg.world.size_m)],
                            env=ros_env.ros_environment(domain), cwd=REPO, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
     try:
+        assert inj.stdout.readline().strip() == "injector: ready", inj.poll()
+        proc, _ = _launch(out, small_config, "lpac", steps, background=True, domain=domain,
+                          extra=["--model", str(random_model), "--trace-inputs"])
         _finish(proc, domain, out)
     finally:
         inj.send_signal(signal.SIGTERM)
         inj_out = inj.communicate(timeout=30)[0]
+        domain.release()
     assert inj.returncode == 0, inj_out
     _check_hygiene(out, shm_before)
     tr = _traces(out)
