@@ -117,14 +117,22 @@ def _traces(out: Path):
     return tr
 
 
-def _interrupt(proc, domain, timeout_s: float = 60.0) -> str:
-    """Ctrl-C a background launcher (as a user would), reap it, free its domain; returns its stderr."""
+def _reap(proc, domain, timeout_s: float) -> tuple[str, str]:
+    """Wait for a background launcher (killed if it outlives ``timeout_s``), free its domain;
+    returns its (stdout, stderr)."""
     try:
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=timeout_s)
+        return proc.communicate(timeout=timeout_s)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         domain.release()
+
+
+def _interrupt(proc, domain, timeout_s: float = 60.0) -> str:
+    """Ctrl-C a background launcher (as a user would), reap it, free its domain; returns its stderr."""
+    try:
+        proc.send_signal(signal.SIGINT)
+    finally:
+        _, err = _reap(proc, domain, timeout_s)
     return err

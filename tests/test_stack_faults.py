@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.stack_helpers import N, REPO, SMALL, _check_hygiene, _launch, _shm, _traces
+from tests.stack_helpers import N, REPO, SMALL, _check_hygiene, _launch, _reap, _shm, _traces
 from scripts import ros_env
 from world_sim.config import load_config
 
@@ -66,13 +66,7 @@ def _wait_rows(proc, out: Path, rows: int, timeout_s: float = 120.0):
 
 
 def _finish(proc, domain, out: Path, timeout_s: float = 240.0):
-    try:
-        stdout, err = proc.communicate(timeout=timeout_s)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        domain.release()
+    stdout, err = _reap(proc, domain, timeout_s)
     assert proc.returncode == 0, err[-3000:] + "".join(
         f"--- {p.name}\n{p.read_text()[-2500:]}" for p in sorted((out / "logs").glob("*.log")))
     return stdout, err
