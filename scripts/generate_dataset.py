@@ -43,7 +43,9 @@ class Args:
     gaussians: int = 32            # per field; single field: M = 4 x 8 Gaussians in one
     fields: int = 1                # > 1: fair coverage of phi_lambda with the dual running
     steps: int = 500
-    sample_every: int = 10         # 51 states per env; about 60% near-converged
+    sample_every: int = 10         # 50 states per env; about 60% near-converged
+    late_from_step: int = 0        # > 0: from this step on, sample every --late-sample-every instead
+    late_sample_every: int = 0     # denser late sampling, where the dual has moved lambda (DAgger)
     workers: int = 2
     seed: int = 1000               # env e uses seed + e (held out: evaluate uses seeds < 1000)
     policy: str | None = None      # LPAC checkpoint for DAgger rollouts
@@ -55,7 +57,21 @@ def parse_args() -> Args:
     for name, default in vars(Args()).items():
         kind = type(default) if default is not None else str
         p.add_argument("--" + name.replace("_", "-"), type=kind, default=default)
-    return Args(**vars(p.parse_args()))
+    args = Args(**vars(p.parse_args()))
+    if args.sample_every < 1:
+        raise SystemExit(f"--sample-every must be >= 1, got {args.sample_every}")
+    if args.late_from_step > 0 and args.late_sample_every < 1:
+        raise SystemExit(f"--late-sample-every must be >= 1 with --late-from-step, got {args.late_sample_every}")
+    return args
+
+
+def record_steps(args: Args) -> set[int]:
+    """The steps whose states are kept: every --sample-every, then every --late-sample-every."""
+    late = args.late_from_step if args.late_from_step > 0 else args.steps
+    steps = set(range(0, min(late, args.steps), args.sample_every))
+    if late < args.steps:
+        steps |= set(range(late, args.steps, args.late_sample_every))
+    return steps
 
 
 class _Driver:
@@ -98,7 +114,7 @@ def generate_env(job) -> str:
         from robot_node.lpac import LpacPolicy
         policy = LpacPolicy.load(args.policy, cfg)
     rng = np.random.default_rng(args.seed + env)
-    driver = _Driver(cfg, policy, args.expert_prob, rng, set(range(0, args.steps, args.sample_every)))
+    driver = _Driver(cfg, policy, args.expert_prob, rng, record_steps(args))
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
     steps, inputs, adj, actions, pos = zip(*driver.samples)
     tmp = out.with_suffix(".tmp.npz")

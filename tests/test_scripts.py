@@ -49,3 +49,35 @@ def test_run_log_is_readable_while_incomplete(tmp_path):
     np.testing.assert_allclose(data["max_cost"], [2.0, 1.5])
     np.testing.assert_allclose(data["time_s"], [0.0, 0.5])
     log.close()
+
+
+def test_dataset_generation_and_cpu_training_resume_and_feed_dagger(tmp_path):
+    from robot_node.lpac import LpacPolicy
+    from world_sim.config import load_config
+
+    data, run_dir = tmp_path / "data", tmp_path / "run"
+    gen = ["scripts/generate_dataset.py", "--config", str(TINY), "--out", str(data), "--envs", "3", "--robots", "4",
+           "--fields", "1", "--gaussians", "2", "--steps", "8", "--sample-every", "4", "--late-from-step", "4",
+           "--late-sample-every", "2", "--workers", "1"]
+    assert run(*gen)[-1].startswith("envs_written=3 envs_skipped=0 shards=3")
+    with np.load(data / "shard_00000.npz") as shard:
+        assert shard["step"].tolist() == [0, 4, 6]                       # sparse, then dense from step 4
+        assert shard["inputs"].shape == (3, 4, 4, 16, 16) and shard["actions"].shape == (3, 4, 2)
+        assert int(shard["env_seed"]) == 1000
+    assert run(*gen)[-1].startswith("envs_written=0 envs_skipped=3")    # resumes: nothing redone
+
+    train = ["scripts/train.py", "--config", str(TINY), "--data", str(data), "--out", str(run_dir),
+             "--max-minutes", "0", "--val-fraction", "0.34", "--threads", "1"]
+    first = run(*train, "--epochs", "2")
+    assert "epochs_done=2" in first[-1] and first[-1].startswith("best_val_loss=")
+    resumed = run(*train, "--epochs", "3")
+    assert any(line.startswith("resumed from") and line.endswith("at epoch 2") for line in resumed)
+    assert len((run_dir / "loss.csv").read_text().splitlines()) == 1 + 3 and (run_dir / "loss.png").exists()
+
+    cfg = load_config(TINY)
+    policy = LpacPolicy.load(run_dir / "best.pt", cfg)                  # the checkpoint drives a DAgger round
+    assert np.isfinite(policy.act_batched(np.zeros((4, 4, 16, 16), np.float32), np.eye(4, dtype=bool) == 0)).all()
+    dagger = run(*gen[:4], str(tmp_path / "dagger"), *gen[5:], "--policy", str(run_dir / "best.pt"), "--expert-prob", "0.5")
+    assert dagger[-1].startswith("envs_written=3")
+    bad = subprocess.run([sys.executable, *gen, "--late-sample-every", "0"], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode != 0 and "--late-sample-every must be >= 1" in bad.stderr
