@@ -76,7 +76,7 @@ def test_dataset_generation_and_cpu_training_resume_and_feed_dagger(tmp_path):
 
     cfg = load_config(TINY)
     policy = LpacPolicy.load(run_dir / "best.pt", cfg)                  # the checkpoint drives a DAgger round
-    assert np.isfinite(policy.act_batched(np.zeros((4, 4, 16, 16), np.float32), np.eye(4, dtype=bool) == 0)).all()
+    assert np.isfinite(policy.act_batched(np.zeros((4, 4, 16, 16), np.float32), ~np.eye(4, dtype=bool))).all()
     dagger = run(*gen[:4], str(tmp_path / "dagger"), *gen[5:], "--policy", str(run_dir / "best.pt"), "--expert-prob", "0.5")
     assert dagger[-1].startswith("envs_written=3")
     bad = subprocess.run([sys.executable, *gen, "--late-sample-every", "0"], cwd=ROOT, capture_output=True, text=True)
