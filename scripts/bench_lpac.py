@@ -1,8 +1,9 @@
 """Benchmark: LPAC per-robot inference (one thread) and training throughput.
 
-Per robot and step, as the ROS node runs it: building the perception input, the CNN, one
-graph-filter hop (neighbour sum) and one layer's combine, the action MLP.  Training: robot samples
-per second for fp32 and bf16 autocast on --threads threads (ratio printed).  Last line key=value.
+Per robot and step, as the ROS node runs it: building the perception input, the CNN (BatchNorm
+folded; the unfolded layers are the baseline), one graph-filter hop (neighbour sum) and one
+layer's combine, the action MLP.  Training: robot samples per second for fp32 and bf16 autocast
+on --threads threads (ratio printed).  Last line key=value.
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ def main():
     t_input = timed_ms(lambda: perception_input(maps, pos, nbrs, lam, cfg))
     x = torch.from_numpy(perception_input(maps, pos, nbrs, lam, cfg))[None]
     with torch.no_grad():
-        t_cnn = timed_ms(lambda: net.perception(x))
+        t_cnn = timed_ms(lambda: net.perception(x))                                   # BatchNorm folded
+        t_cnn_unfolded = timed_ms(lambda: net.perception.head(net.perception.convs(x)))  # baseline
         feat = torch.randn(cfg.model.gnn_hidden_dim)
         received = [(torch.randn(cfg.model.gnn_hidden_dim), 5) for _ in range(args.neighbours)]
         t_hop = timed_ms(lambda: neighbour_sum(feat, args.neighbours, received))
@@ -63,6 +65,7 @@ def main():
     gnn = cfg.model.gnn_layers * (cfg.model.gnn_hops * t_hop + t_combine)
     print(f"per robot, 1 thread: input {t_input:.3f} ms, CNN {t_cnn:.3f} ms, action {t_action:.3f} ms "
           f"-> perception+action {per_robot:.3f} ms")
+    print(f"CNN with BatchNorm unfolded {t_cnn_unfolded:.3f} ms -> folding is {t_cnn_unfolded / t_cnn:.2f}x")
     print(f"GNN per robot: hop sum ({args.neighbours} nbrs) {t_hop:.3f} ms, layer combine {t_combine:.3f} ms "
           f"-> {cfg.model.gnn_layers} layers x {cfg.model.gnn_hops} hops {gnn:.3f} ms (+ network rounds)")
 
@@ -85,7 +88,8 @@ def main():
             opt.step()
         rates[bf16] = b * n / (timed_ms(step, 5) / 1e3)
         print(f"training {'bf16' if bf16 else 'fp32'}: {rates[bf16]:.0f} robot samples/s on {args.threads} threads")
-    print(f"perception_action_ms={per_robot:.3f} gnn_compute_ms={gnn:.3f} train_fp32_sps={rates[False]:.0f} "
+    print(f"perception_action_ms={per_robot:.3f} cnn_ms={t_cnn:.3f} bn_fold_speedup={t_cnn_unfolded / t_cnn:.2f} "
+          f"gnn_compute_ms={gnn:.3f} train_fp32_sps={rates[False]:.0f} "
           f"train_bf16_sps={rates[True]:.0f} bf16_speedup={rates[True] / rates[False]:.2f}")
 
 

@@ -26,11 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_node.controllers import SwarmView, clairvoyant_goals  # noqa: E402
-from robot_node.perception import swarm_inputs  # noqa: E402
+from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
-from world_sim.world import goal_velocity  # noqa: E402
 
 
 @dataclass
@@ -62,6 +60,8 @@ def parse_args() -> Args:
         raise SystemExit(f"--sample-every must be >= 1, got {args.sample_every}")
     if args.late_from_step > 0 and args.late_sample_every < 1:
         raise SystemExit(f"--late-sample-every must be >= 1 with --late-from-step, got {args.late_sample_every}")
+    if not 0.0 <= args.expert_prob <= 1.0:
+        raise SystemExit(f"--expert-prob must be in [0, 1], got {args.expert_prob}")
     return args
 
 
@@ -72,28 +72,6 @@ def record_steps(args: Args) -> set[int]:
     if late < args.steps:
         steps |= set(range(late, args.steps, args.late_sample_every))
     return steps
-
-
-class _Driver:
-    """Expert-labelled rollout controller: records the label, then acts (expert or policy)."""
-    needs = {"robot_maps"}
-
-    def __init__(self, cfg, policy, expert_prob, rng, record_steps):
-        self.cfg, self.policy, self.expert_prob, self.rng = cfg, policy, expert_prob, rng
-        self.record_steps, self.step, self.samples = record_steps, 0, []
-
-    def __call__(self, view: SwarmView, cfg):
-        expert = goal_velocity(view.positions_m, clairvoyant_goals(view), cfg)
-        inputs = None
-        if self.step in self.record_steps or self.policy is not None:
-            inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
-        if self.step in self.record_steps:
-            self.samples.append((self.step, inputs.astype(np.float16), view.adjacency.astype(np.uint8),
-                                 expert.astype(np.float32), view.positions_m.astype(np.float32)))
-        self.step += 1
-        if self.policy is None or self.rng.random() < self.expert_prob:
-            return expert
-        return self.policy.act_batched(inputs, view.adjacency, view.positions_m)
 
 
 def make_env_config(args: Args):
@@ -113,10 +91,17 @@ def generate_env(job) -> str:
     if args.policy:
         from robot_node.lpac import LpacPolicy
         policy = LpacPolicy.load(args.policy, cfg)
-    rng = np.random.default_rng(args.seed + env)
-    driver = _Driver(cfg, policy, args.expert_prob, rng, record_steps(args))
+    keep, samples = record_steps(args), []
+
+    def record(s: LabelledStep):
+        if s.step in keep:
+            samples.append((s.step, s.inputs.astype(np.float16), s.view.adjacency.astype(np.uint8),
+                            s.expert_velocity.astype(np.float32), s.view.positions_m.astype(np.float32)))
+
+    driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env), record,
+                                  wants_inputs=keep.__contains__)
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
-    steps, inputs, adj, actions, pos = zip(*driver.samples)
+    steps, inputs, adj, actions, pos = zip(*samples)
     tmp = out.with_suffix(".tmp.npz")
     np.savez(tmp, step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
              actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)

@@ -199,3 +199,43 @@ def test_loading_flushes_subnormal_weights(tmp_path):
     assert (loaded[0, :10] == 0).all() and loaded[1, 0] == 0
     assert torch.equal(loaded[2:], w[2:])
     assert flush_subnormal(LpacPolicy.new(cfg).net) == 0
+
+
+def test_eval_perception_folds_batchnorm_and_follows_weight_changes():
+    """Eval inference folds each BatchNorm into its conv; it equals the unfolded layers, and the cache
+    is rebuilt when a weight or running statistic changes in place or a state dict is loaded."""
+    torch.manual_seed(3)
+    cfg = Config()
+
+    def randomised_net():
+        net = LpacNet(cfg.model, cfg.sensing.cnn_map_px)
+        with torch.no_grad():
+            for bn in net.perception.convs:
+                if isinstance(bn, torch.nn.BatchNorm2d):
+                    bn.running_mean.normal_()
+                    bn.running_var.uniform_(0.2, 3.0)
+                    bn.weight.normal_()
+                    bn.bias.normal_()
+        return net.eval()
+
+    net = randomised_net()
+    x = torch.randn(5, 4, 32, 32)
+
+    def folded_and_unfolded():
+        with torch.no_grad():
+            folded = net.perception(x)
+        unfolded = net.perception(x).detach()          # grad enabled: the unfolded layers
+        return folded, unfolded
+
+    folded, unfolded = folded_and_unfolded()
+    torch.testing.assert_close(folded, unfolded, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():
+        net.perception.convs[1].running_var.mul_(4.0)
+        net.perception.convs[0].weight.add_(0.1)
+    changed, unfolded = folded_and_unfolded()
+    assert (changed - folded).abs().max() > 1e-3
+    torch.testing.assert_close(changed, unfolded, atol=1e-5, rtol=1e-5)
+    net.load_state_dict(randomised_net().state_dict())
+    loaded, unfolded = folded_and_unfolded()
+    assert (loaded - changed).abs().max() > 1e-3
+    torch.testing.assert_close(loaded, unfolded, atol=1e-5, rtol=1e-5)

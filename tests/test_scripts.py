@@ -81,3 +81,34 @@ def test_dataset_generation_and_cpu_training_resume_and_feed_dagger(tmp_path):
     assert dagger[-1].startswith("envs_written=3")
     bad = subprocess.run([sys.executable, *gen, "--late-sample-every", "0"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode != 0 and "--late-sample-every must be >= 1" in bad.stderr
+
+
+def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
+    from robot_node.imitation import LabelledStep
+    from robot_node.lpac import LpacPolicy
+    from scripts.imitation_fit import step_row
+    from world_sim.config import load_config
+
+    # One step by hand: robot 0's policy action is the label, robot 1's is perpendicular at half speed.
+    view = type("View", (), {"positions_m": np.array([[10.0, 10.0], [50.0, 50.0]])})()
+    step = LabelledStep(step=7, view=view, expert_goals_m=np.array([[13.0, 14.0], [50.0, 150.0]]),
+                        expert_velocity=np.array([[0.6, 0.8], [0.0, 1.0]]), inputs=None,
+                        policy_velocity=np.array([[0.6, 0.8], [0.5, 0.0]]), expert_drives=False)
+    row = step_row(3, step, half_crop_m=64.0, cnn_pixel_m=8.0)
+    assert row[:3] == [3, 7, 0]
+    np.testing.assert_allclose(row[3:], [1.0, 0.75, 0.5, (0.0 + np.hypot(0.5, 1.0)) / 2, 52.5, 52.5, 0.5, 0.5])
+
+    cfg = load_config(TINY)
+    LpacPolicy.new(cfg).save(tmp_path / "tiny.pt")
+    out = tmp_path / "fit"
+    last = run("scripts/imitation_fit.py", "--config", str(TINY), "--model", str(tmp_path / "tiny.pt"), "--envs", "2",
+               "--robots", "4", "--fields", "2", "--gaussians", "2", "--steps", "6", "--bucket-steps", "3",
+               "--workers", "1", "--out", str(out))[-1]
+    kv = dict(item.split("=", 1) for item in last.split())
+    assert kv["envs"] == "2" and -1.0 <= float(kv["cos_last"]) <= 1.0 and float(kv["expert_speed_last"]) > 0
+    rows = (out / "imitation_fit.csv").read_text().splitlines()
+    assert rows[0].startswith("env,step,expert_drives") and len(rows) == 1 + 2 * 6
+    assert (out / "imitation_fit.png").stat().st_size > 0
+    bad = subprocess.run([sys.executable, "scripts/imitation_fit.py", "--expert-prob", "1.0", "--out", str(out)],
+                         cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode != 0 and "--expert-prob must be in [0, 1)" in bad.stderr

@@ -1,0 +1,162 @@
+"""How well an LPAC checkpoint imitates the clairvoyant CVT over the episode, on its own rollouts.
+
+The policy drives 4-field fair episodes of phi_lambda under the running dual, as in a DAgger round
+(the expert takes a step with --expert-prob).  Every step, each robot's action is scored against the
+clairvoyant's label: speeds, the cosine between them, and where the label's goal lies -- how far
+away, outside the robot's local crop, or closer than one pixel of the CNN's input (where the
+downsampled map cannot show which way it is).  One CSV row per environment and step, written as
+each environment finishes; a per-bucket table, OUT/imitation_fit.png, and key=value last line.
+
+    python scripts/imitation_fit.py --envs 4 --out runs/imitation_fit
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worker process
+
+import argparse
+import csv
+import sys
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
+from world_sim.config import load_config  # noqa: E402
+from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
+
+COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
+           "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac"]
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", default=None, help="LPAC checkpoint (default: the shipped model)")
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--envs", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=5000, help="env e uses seed + e (neither eval nor training seeds)")
+    ap.add_argument("--robots", type=int, default=32)
+    ap.add_argument("--fields", type=int, default=4)
+    ap.add_argument("--gaussians", type=int, default=8, help="per field")
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--expert-prob", type=float, default=0.25)
+    ap.add_argument("--bucket-steps", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default="runs/imitation_fit")
+    return ap
+
+
+def check_args(args):
+    for name in ("envs", "robots", "fields", "gaussians", "steps", "bucket_steps", "workers"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not 0.0 <= args.expert_prob < 1.0:
+        raise SystemExit(f"--expert-prob must be in [0, 1) (the policy must drive), got {args.expert_prob}")
+
+
+def env_config(args):
+    return load_config(args.config, {"fields.num_fields": args.fields, "fields.gaussians_per_field": args.gaussians,
+                                     "robots.num_robots": args.robots, "episode.num_steps": args.steps})
+
+
+def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float) -> list:
+    e, p = s.expert_velocity, s.policy_velocity
+    se, sp = np.linalg.norm(e, axis=1), np.linalg.norm(p, axis=1)
+    moving = (se > 1e-9) & (sp > 1e-9)
+    cosine = float(np.mean(np.sum(e * p, 1)[moving] / (se * sp)[moving])) if moving.any() else float("nan")
+    offset = s.expert_goals_m - s.view.positions_m
+    dist = np.linalg.norm(offset, axis=1)
+    return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), cosine, np.linalg.norm(p - e, axis=1).mean(),
+            dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(dist < cnn_pixel_m)]
+
+
+def run_env(job) -> list:
+    args, env = job
+    import torch
+    torch.set_num_threads(1)
+    from robot_node.lpac import LpacPolicy
+    from robot_node.registry import DEFAULT_MODEL
+    cfg = env_config(args)
+    policy = LpacPolicy.load(args.model or DEFAULT_MODEL, cfg)
+    m_per_px = cfg.world.resolution_m_per_px
+    half_crop_m = cfg.sensing.local_map_px / 2 * m_per_px
+    cnn_pixel_m = cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * m_per_px
+    rows = []
+    driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env),
+                                  lambda s: rows.append(step_row(env, s, half_crop_m, cnn_pixel_m)), score_policy=True)
+    Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
+    return rows
+
+
+def bucket_table(rows: np.ndarray, bucket: int, steps: int) -> list[dict]:
+    col = {c: i for i, c in enumerate(COLUMNS)}
+    table = []
+    for lo in range(0, steps, bucket):
+        r = rows[(rows[:, col["step"]] >= lo) & (rows[:, col["step"]] < lo + bucket)]
+        table.append({"steps": f"{lo}-{min(lo + bucket, steps) - 1}",
+                      **{c: float(np.nanmean(r[:, col[c]])) for c in COLUMNS[3:]}})
+    return table
+
+
+def plot(table: list[dict], out: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    x = np.arange(len(table))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    a.plot(x, [t["expert_speed_mps"] for t in table], "o-", label="|expert| (m/s)")
+    a.plot(x, [t["policy_speed_mps"] for t in table], "o-", label="|policy| (m/s)")
+    a.plot(x, [t["cosine"] for t in table], "o-", label="cosine(policy, expert)")
+    a.set_ylim(0, 1.05)
+    a.set_title("policy vs label")
+    b.plot(x, [t["goal_dist_median_m"] for t in table], "o-", label="median goal distance (m)")
+    b.set_yscale("log")
+    c = b.twinx()
+    c.plot(x, [100 * t["within_cnn_pixel_frac"] for t in table], "s--", color="C3", label="goal within 1 CNN pixel (%)")
+    c.set_ylim(0, 100)
+    b.set_title("where the label's goal is")
+    for ax in (a, b):
+        ax.set_xticks(x, [t["steps"] for t in table], rotation=30)
+        ax.set_xlabel("episode steps")
+    a.legend(loc="lower left")
+    b.legend(loc="upper right")
+    c.legend(loc="center right")
+    fig.tight_layout()
+    fig.savefig(out / "imitation_fit.png", dpi=120)
+    plt.close(fig)
+
+
+def main():
+    from tqdm import tqdm
+    args = build_parser().parse_args()
+    check_args(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(args, e) for e in range(args.envs)]
+    rows = []
+    with open(out / "imitation_fit.csv", "w", newline="") as f, get_context("spawn").Pool(args.workers) as pool:
+        writer = csv.writer(f)
+        writer.writerow(COLUMNS)
+        for env_rows in tqdm(pool.imap_unordered(run_env, jobs), total=len(jobs), desc="envs"):
+            writer.writerows([[f"{v:.6g}" if isinstance(v, float) else v for v in r] for r in env_rows])
+            f.flush()
+            rows += env_rows
+    table = bucket_table(np.array(rows, float), args.bucket_steps, args.steps)
+    print("| steps | " + " | ".join(COLUMNS[3:]) + " |")
+    for t in table:
+        print(f"| {t['steps']} | " + " | ".join(f"{t[c]:.3f}" for c in COLUMNS[3:]) + " |")
+    plot(table, out)
+    first, last = table[0], table[-1]
+    r = np.array(rows, float)
+    print(f"envs={args.envs} cos_first={first['cosine']:.3f} cos_last={last['cosine']:.3f} "
+          f"policy_speed_last={last['policy_speed_mps']:.3f} expert_speed_last={last['expert_speed_mps']:.3f} "
+          f"goal_median_m_last={last['goal_dist_median_m']:.2f} within_cnn_pixel_pct_last={100 * last['within_cnn_pixel_frac']:.1f} "
+          f"outside_crop_pct={100 * np.mean(r[:, COLUMNS.index('outside_crop_frac')]):.2f}")
+
+
+if __name__ == "__main__":
+    main()
