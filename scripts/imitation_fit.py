@@ -30,7 +30,8 @@ from world_sim.config import load_config  # noqa: E402
 from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
 
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
-           "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac"]
+           "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac",
+           "cosine_goal_within_pixel", "cosine_goal_beyond_pixel"]
 
 
 def build_parser():
@@ -66,12 +67,20 @@ def env_config(args):
 def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float) -> list:
     e, p = s.expert_velocity, s.policy_velocity
     se, sp = np.linalg.norm(e, axis=1), np.linalg.norm(p, axis=1)
-    moving = (se > 1e-9) & (sp > 1e-9)
-    cosine = float(np.mean(np.sum(e * p, 1)[moving] / (se * sp)[moving])) if moving.any() else float("nan")
     offset = s.expert_goals_m - s.view.positions_m
     dist = np.linalg.norm(offset, axis=1)
-    return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), cosine, np.linalg.norm(p - e, axis=1).mean(),
-            dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(dist < cnn_pixel_m)]
+    cos = np.full(len(e), np.nan)
+    moving = (se > 1e-9) & (sp > 1e-9)
+    cos[moving] = np.sum(e * p, 1)[moving] / (se * sp)[moving]
+
+    def mean_of(values):            # NaN where no robot qualifies (nanmean over steps skips it)
+        values = values[np.isfinite(values)]
+        return float(values.mean()) if values.size else float("nan")
+
+    near = dist < cnn_pixel_m
+    return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), mean_of(cos), np.linalg.norm(p - e, axis=1).mean(),
+            dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(near),
+            mean_of(cos[near]), mean_of(cos[~near])]
 
 
 def run_env(job) -> list:
@@ -117,6 +126,8 @@ def plot(table: list[dict], out: Path):
     b.set_yscale("log")
     c = b.twinx()
     c.plot(x, [100 * t["within_cnn_pixel_frac"] for t in table], "s--", color="C3", label="goal within 1 CNN pixel (%)")
+    a.plot(x, [t["cosine_goal_within_pixel"] for t in table], "^:", label="cosine, goal within 1 CNN pixel")
+    a.plot(x, [t["cosine_goal_beyond_pixel"] for t in table], "v:", label="cosine, goal beyond")
     c.set_ylim(0, 100)
     b.set_title("where the label's goal is")
     for ax in (a, b):
@@ -153,6 +164,8 @@ def main():
     first, last = table[0], table[-1]
     r = np.array(rows, float)
     print(f"envs={args.envs} cos_first={first['cosine']:.3f} cos_last={last['cosine']:.3f} "
+          f"cos_last_within_pixel={last['cosine_goal_within_pixel']:.3f} "
+          f"cos_last_beyond_pixel={last['cosine_goal_beyond_pixel']:.3f} "
           f"policy_speed_last={last['policy_speed_mps']:.3f} expert_speed_last={last['expert_speed_mps']:.3f} "
           f"goal_median_m_last={last['goal_dist_median_m']:.2f} within_cnn_pixel_pct_last={100 * last['within_cnn_pixel_frac']:.1f} "
           f"outside_crop_pct={100 * np.mean(r[:, COLUMNS.index('outside_crop_frac')]):.2f}")

@@ -96,7 +96,7 @@ def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
                         policy_velocity=np.array([[0.6, 0.8], [0.5, 0.0]]), expert_drives=False)
     row = step_row(3, step, half_crop_m=64.0, cnn_pixel_m=8.0)
     assert row[:3] == [3, 7, 0]
-    np.testing.assert_allclose(row[3:], [1.0, 0.75, 0.5, (0.0 + np.hypot(0.5, 1.0)) / 2, 52.5, 52.5, 0.5, 0.5])
+    np.testing.assert_allclose(row[3:], [1.0, 0.75, 0.5, (0.0 + np.hypot(0.5, 1.0)) / 2, 52.5, 52.5, 0.5, 0.5, 1.0, 0.0])
 
     cfg = load_config(TINY)
     LpacPolicy.new(cfg).save(tmp_path / "tiny.pt")
