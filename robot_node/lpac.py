@@ -36,7 +36,7 @@ class Perception(nn.Module):
     """3 x [3x3 conv, stride 1, zero padding, BatchNorm, LeakyReLU] -> flatten -> linear -> LeakyReLU.
 
     In eval mode each BatchNorm is folded into its convolution (same function, one pass less over
-    the activations: 0.85 -> 0.75 ms per robot here).  The folded weights are cached and rebuilt
+    the activations: 6-8% faster per robot here, in alternating timed blocks).  The folded weights are cached and rebuilt
     whenever a parameter or running statistic is changed in place (optimiser step, load_state_dict).
     """
 

@@ -1,9 +1,10 @@
 """Benchmark: LPAC per-robot inference (one thread) and training throughput.
 
 Per robot and step, as the ROS node runs it: building the perception input, the CNN (BatchNorm
-folded; the unfolded layers are the baseline), one graph-filter hop (neighbour sum) and one
-layer's combine, the action MLP.  Training: robot samples per second for fp32 and bf16 autocast
-on --threads threads (ratio printed).  Last line key=value.
+folded; the unfolded layers are the baseline, timed in alternating blocks), one graph-filter hop
+(neighbour sum) and one layer's combine, the action MLP.  Each figure is a median over blocks.
+Training: robot samples per second for fp32 and bf16 autocast on --threads threads (ratio
+printed).  Last line key=value.
 """
 from __future__ import annotations
 
@@ -24,12 +25,26 @@ from world_sim.fields import generate_fields  # noqa: E402
 from world_sim.sensing import ObservationMaps, sense  # noqa: E402
 
 
-def timed_ms(fn, repeats=50):
+def timed_ms(fn, repeats=50, blocks=7):
+    """Median over blocks of the mean time per call: this VM's speed jumps by tens of percent."""
     fn()
-    t = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return 1e3 * (time.perf_counter() - t) / repeats
+    per_block = []
+    for _ in range(blocks):
+        t = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        per_block.append(1e3 * (time.perf_counter() - t) / repeats)
+    return float(np.median(per_block))
+
+
+def paired_ms(fn, baseline, repeats=50, blocks=15):
+    """Medians of fn and baseline timed in alternating blocks, and the median per-pair speedup."""
+    fn(), baseline()
+    pairs = []
+    for _ in range(blocks):
+        pairs.append([timed_ms(f, repeats, blocks=1) for f in (fn, baseline)])
+    t = np.array(pairs)
+    return float(np.median(t[:, 0])), float(np.median(t[:, 1])), float(np.median(t[:, 1] / t[:, 0]))
 
 
 def main():
@@ -53,8 +68,8 @@ def main():
     t_input = timed_ms(lambda: perception_input(maps, pos, nbrs, lam, cfg))
     x = torch.from_numpy(perception_input(maps, pos, nbrs, lam, cfg))[None]
     with torch.no_grad():
-        t_cnn = timed_ms(lambda: net.perception(x))                                   # BatchNorm folded
-        t_cnn_unfolded = timed_ms(lambda: net.perception.head(net.perception.convs(x)))  # baseline
+        t_cnn, t_cnn_unfolded, fold_speedup = paired_ms(lambda: net.perception(x),  # BatchNorm folded
+                                                        lambda: net.perception.head(net.perception.convs(x)))
         feat = torch.randn(cfg.model.gnn_hidden_dim)
         received = [(torch.randn(cfg.model.gnn_hidden_dim), 5) for _ in range(args.neighbours)]
         t_hop = timed_ms(lambda: neighbour_sum(feat, args.neighbours, received))
@@ -65,7 +80,7 @@ def main():
     gnn = cfg.model.gnn_layers * (cfg.model.gnn_hops * t_hop + t_combine)
     print(f"per robot, 1 thread: input {t_input:.3f} ms, CNN {t_cnn:.3f} ms, action {t_action:.3f} ms "
           f"-> perception+action {per_robot:.3f} ms")
-    print(f"CNN with BatchNorm unfolded {t_cnn_unfolded:.3f} ms -> folding is {t_cnn_unfolded / t_cnn:.2f}x")
+    print(f"CNN with BatchNorm unfolded {t_cnn_unfolded:.3f} ms -> folding is {fold_speedup:.2f}x (median of paired blocks)")
     print(f"GNN per robot: hop sum ({args.neighbours} nbrs) {t_hop:.3f} ms, layer combine {t_combine:.3f} ms "
           f"-> {cfg.model.gnn_layers} layers x {cfg.model.gnn_hops} hops {gnn:.3f} ms (+ network rounds)")
 
@@ -86,9 +101,9 @@ def main():
             opt.zero_grad()
             loss.backward()
             opt.step()
-        rates[bf16] = b * n / (timed_ms(step, 5) / 1e3)
+        rates[bf16] = b * n / (timed_ms(step, 5, blocks=1) / 1e3)
         print(f"training {'bf16' if bf16 else 'fp32'}: {rates[bf16]:.0f} robot samples/s on {args.threads} threads")
-    print(f"perception_action_ms={per_robot:.3f} cnn_ms={t_cnn:.3f} bn_fold_speedup={t_cnn_unfolded / t_cnn:.2f} "
+    print(f"perception_action_ms={per_robot:.3f} cnn_ms={t_cnn:.3f} bn_fold_speedup={fold_speedup:.2f} "
           f"gnn_compute_ms={gnn:.3f} train_fp32_sps={rates[False]:.0f} "
           f"train_bf16_sps={rates[True]:.0f} bf16_speedup={rates[True] / rates[False]:.2f}")
 
