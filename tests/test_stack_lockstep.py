@@ -219,7 +219,7 @@ def test_killed_robot_is_marked_dead_and_the_run_goes_on(tmp_path, small_config)
     for it, the episode finishes scored over the live robots, and its shared memory is cleaned."""
     shm_before = _shm()
     out = tmp_path / "killed"
-    steps = 40
+    steps = 150          # long enough that the run cannot end before the kill, even on a fast moment of this VM
     proc, domain = _launch(out, small_config, "dcvt", steps, extra=["--step-timeout-s", "3"], background=True)
     try:
         csv = out / "episode.csv"
