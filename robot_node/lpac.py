@@ -35,9 +35,10 @@ def shift_operator(adjacency: torch.Tensor) -> torch.Tensor:
 class Perception(nn.Module):
     """3 x [3x3 conv, stride 1, zero padding, BatchNorm, LeakyReLU] -> flatten -> linear -> LeakyReLU.
 
-    In eval mode each BatchNorm is folded into its convolution (same function, one pass less over
-    the activations: 6-8% faster per robot here, in alternating timed blocks).  The folded weights are cached and rebuilt
-    whenever a parameter or running statistic is changed in place (optimiser step, load_state_dict).
+    In eval mode without autograd, each BatchNorm is folded into its convolution: the same function
+    with one pass less over the activations, 6-8% faster per robot here (alternating timed blocks).
+    The folded weights are cached and rebuilt whenever a parameter or running statistic changes in
+    place (an optimiser step, load_state_dict).
     """
 
     def __init__(self, m: ModelConfig, image_px: int):
