@@ -39,11 +39,7 @@ def timed_ms(fn, repeats=50, blocks=7):
 
 def paired_ms(fn, baseline, repeats=50, blocks=15):
     """Medians of fn and baseline timed in alternating blocks, and the median per-pair speedup."""
-    fn(), baseline()
-    pairs = []
-    for _ in range(blocks):
-        pairs.append([timed_ms(f, repeats, blocks=1) for f in (fn, baseline)])
-    t = np.array(pairs)
+    t = np.array([[timed_ms(f, repeats, blocks=1) for f in (fn, baseline)] for _ in range(blocks)])
     return float(np.median(t[:, 0])), float(np.median(t[:, 1])), float(np.median(t[:, 1] / t[:, 0]))
 
 

@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
-from world_sim.config import load_config  # noqa: E402
+from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)
 from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
 
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
@@ -59,11 +59,6 @@ def check_args(args):
         raise SystemExit(f"--expert-prob must be in [0, 1) (the policy must drive), got {args.expert_prob}")
 
 
-def env_config(args):
-    return load_config(args.config, {"fields.num_fields": args.fields, "fields.gaussians_per_field": args.gaussians,
-                                     "robots.num_robots": args.robots, "episode.num_steps": args.steps})
-
-
 def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float) -> list:
     e, p = s.expert_velocity, s.policy_velocity
     se, sp = np.linalg.norm(e, axis=1), np.linalg.norm(p, axis=1)
@@ -89,7 +84,7 @@ def run_env(job) -> list:
     torch.set_num_threads(1)
     from robot_node.lpac import LpacPolicy
     from robot_node.registry import DEFAULT_MODEL
-    cfg = env_config(args)
+    cfg = make_env_config(args)
     policy = LpacPolicy.load(args.model or DEFAULT_MODEL, cfg)
     m_per_px = cfg.world.resolution_m_per_px
     half_crop_m = cfg.sensing.local_map_px / 2 * m_per_px
@@ -120,14 +115,14 @@ def plot(table: list[dict], out: Path):
     a.plot(x, [t["expert_speed_mps"] for t in table], "o-", label="|expert| (m/s)")
     a.plot(x, [t["policy_speed_mps"] for t in table], "o-", label="|policy| (m/s)")
     a.plot(x, [t["cosine"] for t in table], "o-", label="cosine(policy, expert)")
+    a.plot(x, [t["cosine_goal_within_pixel"] for t in table], "^:", label="cosine, goal within 1 CNN pixel")
+    a.plot(x, [t["cosine_goal_beyond_pixel"] for t in table], "v:", label="cosine, goal beyond")
     a.set_ylim(0, 1.05)
     a.set_title("policy vs label")
     b.plot(x, [t["goal_dist_median_m"] for t in table], "o-", label="median goal distance (m)")
     b.set_yscale("log")
     c = b.twinx()
     c.plot(x, [100 * t["within_cnn_pixel_frac"] for t in table], "s--", color="C3", label="goal within 1 CNN pixel (%)")
-    a.plot(x, [t["cosine_goal_within_pixel"] for t in table], "^:", label="cosine, goal within 1 CNN pixel")
-    a.plot(x, [t["cosine_goal_beyond_pixel"] for t in table], "v:", label="cosine, goal beyond")
     c.set_ylim(0, 100)
     b.set_title("where the label's goal is")
     for ax in (a, b):
@@ -156,13 +151,13 @@ def main():
             writer.writerows([[f"{v:.6g}" if isinstance(v, float) else v for v in r] for r in env_rows])
             f.flush()
             rows += env_rows
-    table = bucket_table(np.array(rows, float), args.bucket_steps, args.steps)
+    r = np.array(rows, float)
+    table = bucket_table(r, args.bucket_steps, args.steps)
     print("| steps | " + " | ".join(COLUMNS[3:]) + " |")
     for t in table:
         print(f"| {t['steps']} | " + " | ".join(f"{t[c]:.3f}" for c in COLUMNS[3:]) + " |")
     plot(table, out)
     first, last = table[0], table[-1]
-    r = np.array(rows, float)
     print(f"envs={args.envs} cos_first={first['cosine']:.3f} cos_last={last['cosine']:.3f} "
           f"cos_last_within_pixel={last['cosine_goal_within_pixel']:.3f} "
           f"cos_last_beyond_pixel={last['cosine_goal_beyond_pixel']:.3f} "
