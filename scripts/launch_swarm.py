@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--spawn", default="fork", choices=("fork", "exec"))
     ap.add_argument("--realtime", action="store_true", help="world_sim steps at a fixed rate (not lockstep)")
     ap.add_argument("--rate-hz", type=float, default=None, help="real-time rate (default 1/dt)")
+    ap.add_argument("--max-rate-hz", type=float, default=None,
+                    help="lockstep: world_sim steps no faster than this (default: as fast as the robots answer)")
     ap.add_argument("--cmd-vel-type", default="twist_stamped", choices=("twist_stamped", "twist"))
     ap.add_argument("--step-timeout-s", type=float, default=20.0, help="lockstep: a robot silent this long is dead")
     ap.add_argument("--start-timeout-s", type=float, default=300.0, help="give up when step 0 has not come by then")
@@ -161,6 +163,13 @@ class Stack:
         return exits | {c.name: {"pid": c.pid, "returncode": c.returncode, "killed": c.killed} for c in self.children}
 
 
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def _node_argv(kind: str, i: int | None, args, cfg_path: Path, out: Path) -> list[str]:
     common = ["--config", str(cfg_path)]
     if kind == "world_sim":
@@ -168,6 +177,8 @@ def _node_argv(kind: str, i: int | None, args, cfg_path: Path, out: Path) -> lis
                          "--step-timeout-s", str(args.step_timeout_s)]
         if args.realtime:
             argv += ["--realtime"] + (["--rate-hz", str(args.rate_hz)] if args.rate_hz else [])
+        if args.max_rate_hz:
+            argv += ["--max-rate-hz", str(args.max_rate_hz)]
         if args.external_robots:
             argv += ["--external", ",".join(map(str, args.external_robots)),
                      "--external-timeout-s", str(args.external_timeout_s)]
@@ -370,7 +381,9 @@ def launch(args) -> dict:
         raise LaunchError(f"--external robots {bad} not in 0..{args.robots - 1}")
     if not 0.0 <= args.gnn_loss < 1.0:
         raise LaunchError(f"--gnn-loss must be in [0, 1), got {args.gnn_loss}")
-    for name in ("packet_timeout_s", "dual_wait_s"):
+    if args.max_rate_hz is not None and args.realtime:
+        raise LaunchError("--max-rate-hz caps lockstep stepping; with --realtime the rate is --rate-hz")
+    for name in ("packet_timeout_s", "dual_wait_s", "rate_hz", "max_rate_hz"):
         v = getattr(args, name)
         if v is not None and not v > 0:
             raise LaunchError(f"--{name.replace('_', '-')} must be > 0, got {v}")
@@ -515,7 +528,11 @@ def launch(args) -> dict:
         # Steady rate over steps 1..S: step 0 also carries start-up work (first GNN subscriptions, warm-up).
         summary["first_step_s"] = wall[1] - wall[0]
         span = (wall[-1] - wall[1], args.steps - 1) if args.steps >= 2 else (wall[-1] - wall[0], args.steps)
-        summary["steps_per_s"] = span[1] / span[0] if span[0] > 0 else float("inf")
+        # Rows arrive when their dual weights do, so they can bunch up: the world's own step times
+        # give the rate (its summary is written before the last row goes out).
+        summary["rows_per_s"] = span[1] / span[0] if span[0] > 0 else float("inf")
+        world = _read_json(out / "world_sim_summary.json")
+        summary["steps_per_s"] = (world or {}).get("steps_per_s") or summary["rows_per_s"]
         summary["memory_kib"] = {c.name: memory_kib(c.pid) for c in stack.children}
         # CPU over the same span as steps_per_s: where the machine's time goes per step
         summary["cpu_ms_per_step"] = {c.name: 1e3 * (cpu_s(c.pid) - cpu_at_step1.get(c.name, float("nan"))) / span[1]

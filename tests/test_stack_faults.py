@@ -158,7 +158,10 @@ def test_delayed_gnn_in_real_time_keeps_the_control_rate(tmp_path, small_config,
     _launch(out, small_config, "lpac", steps, extra=["--model", str(random_model), "--gnn", "delayed", "--realtime",
                                                      "--rate-hz", "4"])
     summary = _check_hygiene(out, shm_before)
-    assert not summary["lockstep"] and 2.5 < summary["steps_per_s"] < 5.5, summary["steps_per_s"]
+    # world_sim's own step times: the launcher's rows wait for their dual weights and can bunch up
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    assert not summary["lockstep"] and summary["steps_per_s"] == world["steps_per_s"]
+    assert 2.5 < world["steps_per_s"] < 5.5, world
     tr = _traces(out)
     acted = [len(tr[i]) for i in range(N)]
     assert min(acted) >= steps - 3, acted                     # a step is dropped only when the world moved on
@@ -188,15 +191,20 @@ def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_c
     assert not np.array_equal(ref[19].lam, ref[20].lam)        # an update came from the restarted one
 
 
-@pytest.mark.parametrize("step_timeout_s,steps", [("20", 40), ("1", 400)], ids=["in_time", "marked_dead_first"])
-def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_timeout_s, steps):
+@pytest.mark.parametrize("step_timeout_s,steps,max_rate_hz", [("20", 40, None), ("1", 200, 10.0)],
+                         ids=["in_time", "marked_dead_first"])
+def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_timeout_s, steps, max_rate_hz):
     shm_before = _shm()
     out = tmp_path / "robot_restart"
     # world_sim waits up to 20 s for the step's command: time for the restarted process (a fresh
     # interpreter) to come up and answer the step, so the episode goes on with all six.  (If it takes
     # longer, world_sim marks it dead and takes it back once it reports ready: checked below.)
-    # With a 1 s timeout it is marked dead first and taken back once it reports ready.
-    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--step-timeout-s", step_timeout_s], "robot_2", 8)
+    # With a 1 s timeout it is marked dead first and taken back once it reports ready.  Its fresh
+    # interpreter needs 3-9 s to come up; the cap paces the other five (20 s), so however fast the
+    # machine, the episode cannot end before it is back.
+    cap = ["--max-rate-hz", str(max_rate_hz)] if max_rate_hz else []
+    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--step-timeout-s", step_timeout_s, *cap],
+                  "robot_2", 8)
     summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["robot_2#0"])
     assert list(summary["respawned"]) == ["robot_2"]
     rows = _rows(out)
@@ -213,6 +221,8 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_ti
     pos = np.array([r["positions_m"] for r in rows]).reshape(-1, N, 2)
     assert np.abs(pos[-1, 2] - pos[joined, 2]).max() > 1.0                     # it moves again
     world = json.loads((out / "world_sim_summary.json").read_text())
+    if max_rate_hz:                              # the cap holds: never faster than it
+        assert world["steps_per_s"] <= max_rate_hz * 1.02 and world["step_wall_min_s"] >= 0.99 / max_rate_hz, world
     if step_timeout_s == "1":
         assert "2" in world["dead"], world
     if "2" in world["dead"]:                     # marked dead before it came back: revived later
@@ -296,7 +306,9 @@ def test_bad_config_or_model_fails_before_any_process_starts(tmp_path, small_con
               ["none.pt", "does not exist"]),
              (["--controller", "lpac", "--config", str(small_config), "--model", str(corrupt)],
               ["corrupt.pt", "corrupt"]),
-             (["--controller", "dcvt", "--config", str(small_config), "--external", "9"], ["--external", "[9]"])]
+             (["--controller", "dcvt", "--config", str(small_config), "--external", "9"], ["--external", "[9]"]),
+             (["--controller", "dcvt", "--config", str(small_config), "--max-rate-hz", "-2"],
+              ["--max-rate-hz", "-2.0"])]
     for k, (extra, words) in enumerate(cases):
         out = tmp_path / f"x{k}"
         r = subprocess.run([sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", "3", "--steps",

@@ -184,13 +184,16 @@ def test_ctrl_c_stops_every_process(tmp_path, small_config):
 
 def test_plain_twist_commands_give_the_same_run(tmp_path, small_config):
     """--cmd-vel-type twist (robots that take geometry_msgs/Twist): lockstep attributes each command to
-    the open step, and the run still equals the in-process episode."""
+    the open step, and the run still equals the in-process episode.  The run is also capped at 20 steps/s
+    (--max-rate-hz), which paces it and changes nothing else."""
     from robot_node.registry import make_controller
     from world_sim.episode import Episode, EpisodeSetup
     shm_before = _shm()
     out = tmp_path / "twist"
-    _launch(out, small_config, "dcvt", 12, extra=["--cmd-vel-type", "twist"])
+    _launch(out, small_config, "dcvt", 12, extra=["--cmd-vel-type", "twist", "--max-rate-hz", "20"])
     summary = _check_hygiene(out, shm_before)
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    assert world["step_wall_min_s"] >= 0.99 / 20 and summary["steps_per_s"] <= 20 * 1.02, world
     # CPU per steady step, for every process the run started (bench_stack's CPU columns)
     cpu = summary["cpu_ms_per_step"]
     assert set(cpu) == set(json.loads((out / "pids.json").read_text())), cpu

@@ -11,8 +11,9 @@ Per step t it publishes, in this order: /clock (t * dt), /world/tick (step, live
 with --cmd-vel-type twist).
 
 Lockstep (default): step t+1 starts when every live robot's command for step t arrived, or a
-timeout marks the missing robots dead (``world_sim.lockstep``).  Real time (--realtime): a timer
-steps at --rate-hz with the latest command of each robot.
+timeout marks the missing robots dead (``world_sim.lockstep``); --max-rate-hz caps how fast it steps
+(a real-time factor cap, for watching a run or pacing hardware in the loop).  Real time (--realtime):
+a timer steps at --rate-hz with the latest command of each robot.
 
 External robots (--external 1,3): real robots, or stand-ins (``world_sim.standin_node``). world_sim
 does not integrate them: it reads the pose their driver publishes on /<ns>/pose (any reliability),
@@ -52,7 +53,8 @@ class WorldSimNode(Node):
     def __init__(self, cfg: Config, run_dir: Path | None = None, lockstep: bool = True,
                  cmd_vel_type: str = "twist_stamped", step_timeout_s: float = 20.0,
                  first_step_timeout_s: float = 120.0, rate_hz: float | None = None,
-                 external: tuple[int, ...] = (), external_timeout_s: float = 2.0):
+                 external: tuple[int, ...] = (), external_timeout_s: float = 2.0,
+                 max_rate_hz: float | None = None):
         super().__init__("world_sim")
         if cmd_vel_type not in ("twist_stamped", "twist"):
             raise ValueError(f"cmd_vel_type must be 'twist_stamped' or 'twist', got {cmd_vel_type!r}")
@@ -71,6 +73,12 @@ class WorldSimNode(Node):
             raise ValueError(f"external robots {bad} not in 0..{n - 1}")
         if not external_timeout_s > 0:
             raise ValueError(f"external_timeout_s must be > 0, got {external_timeout_s!r}")
+        if max_rate_hz is not None and not (np.isfinite(max_rate_hz) and max_rate_hz > 0):
+            raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz!r}")
+        if max_rate_hz is not None and not lockstep:
+            raise ValueError("max_rate_hz caps lockstep stepping; in real time the rate is rate_hz")
+        # Lockstep cap: a complete step waits until this long after the previous one.
+        self.min_step_s = 1.0 / max_rate_hz if max_rate_hz else 0.0
         # External (real) robots: not integrated here; their driver publishes /<ns>/pose.
         self.external = sorted(set(int(i) for i in external))
         self.external_timeout_s = external_timeout_s
@@ -118,6 +126,9 @@ class WorldSimNode(Node):
             if not rate_hz or rate_hz <= 0:
                 raise ValueError(f"real-time mode needs rate_hz > 0, got {rate_hz!r}")
             self.create_timer(1.0 / rate_hz, rc.guard(self, self._realtime_step), clock=rc.steady_clock())
+        elif self.min_step_s:
+            # Polls a step that is complete but early, at a quarter period (steps land within 25% of it).
+            self.create_timer(self.min_step_s / 4, rc.guard(self, self._maybe_advance), clock=rc.steady_clock())
 
     # -- start-up ---------------------------------------------------------------------------------
     def _publish_info(self):
@@ -237,11 +248,12 @@ class WorldSimNode(Node):
         c = CoverageCosts(step=t, costs=costs.tolist(), max_cost=float(costs.max()), live_robots=int(live.sum()),
                           positions_m=self.positions.ravel().tolist(), live=[int(i) for i in np.flatnonzero(live)])
         c.header.stamp = clock.clock
-        self.pub_costs.publish(c)
         self.step_wall.append(time.monotonic())
+        if self.finished_episode:      # written before the last row goes out, so the launcher finds it
+            self._write_summary()
+        self.pub_costs.publish(c)
         if self.finished_episode:
             self.get_logger().info(f"episode done: {t} steps")
-            self._write_summary()
         elif self.lockstep_mode:
             self.book.begin(t, time.monotonic())
 
@@ -276,8 +288,10 @@ class WorldSimNode(Node):
         self._maybe_advance()
 
     def _maybe_advance(self):
-        if self.finished_episode or not self.book.complete():
+        if not self.started or self.finished_episode or not self.book.complete():
             return
+        if self.min_step_s and time.monotonic() - self.step_wall[-1] < self.min_step_s:
+            return                                   # complete but early: the cap timer steps it
         self.positions = integrate(self.positions, self.book.velocities(), self.cfg)
         self.step += 1
         self._publish_state()
@@ -293,14 +307,21 @@ class WorldSimNode(Node):
         if self.run_dir is None:
             return
         wall = np.diff(self.step_wall)
+        # The world's own rate over steps 1..S (step 0 carries start-up work), as the launcher's rows.
+        span = self.step_wall[-1] - self.step_wall[1] if len(self.step_wall) > 2 else 0.0
         summary = {"num_steps": self.step, "discovery_s": getattr(self, "discovery_s", None),
                    "episode_wall_s": float(self.step_wall[-1] - self.step_wall[0]) if len(self.step_wall) > 1 else 0.0,
+                   "steps_per_s": (len(self.step_wall) - 2) / span if span > 0 else None,
                    "step_wall_median_s": float(np.median(wall)) if len(wall) else None,
+                   "step_wall_min_s": float(wall.min()) if len(wall) else None,
                    "dead": {str(k): v for k, v in self.book.died.items()}, "late_commands": self.book.late,
                    "revived": {str(k): v for k, v in self.book.revived.items()}, "external": self.external,
                    "bad_commands": self.bad_commands,
                    "cost_ref_m2": self.cost_ref}
-        (Path(self.run_dir) / "world_sim_summary.json").write_text(json.dumps(summary, indent=2))
+        path = Path(self.run_dir) / "world_sim_summary.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(summary, indent=2))
+        tmp.replace(path)                      # readers never see half a file
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -309,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--run-dir", default=None, help="run folder for the summary")
     ap.add_argument("--realtime", action="store_true", help="fixed-rate stepping instead of lockstep")
     ap.add_argument("--rate-hz", type=float, default=None, help="real-time step rate (default 1/dt)")
+    ap.add_argument("--max-rate-hz", type=float, default=None,
+                    help="lockstep: step no faster than this (default: as fast as the robots answer)")
     ap.add_argument("--cmd-vel-type", default="twist_stamped", choices=("twist_stamped", "twist"))
     ap.add_argument("--step-timeout-s", type=float, default=20.0)
     ap.add_argument("--first-step-timeout-s", type=float, default=120.0)
@@ -335,7 +358,8 @@ def main(argv: list[str] | None = None) -> int:
                                             step_timeout_s=args.step_timeout_s,
                                             first_step_timeout_s=args.first_step_timeout_s, rate_hz=rate,
                                             external=parse_indices(args.external, "--external"),
-                                            external_timeout_s=args.external_timeout_s),
+                                            external_timeout_s=args.external_timeout_s,
+                                            max_rate_hz=args.max_rate_hz),
                        ros_args)
 
 
