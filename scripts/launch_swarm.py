@@ -288,6 +288,32 @@ def cpu_s(pid: int) -> float:
 _RCLPY_USED = False     # set once this process has initialised rclpy: forking it afterwards is unsafe
 
 
+class _Interrupts:
+    """SIGINT and SIGTERM raise KeyboardInterrupt (launch() then stops every PID), but not inside the
+    recorder's spin: there the C++ executor is calling our callbacks, and an exception thrown through it
+    can leave it unable to shut down (or a row half written).  There the signal waits for the spin's end."""
+    deferring = False
+    pending = False
+
+    @classmethod
+    def handler(cls, signum, frame):
+        if cls.deferring:
+            cls.pending = True
+        else:
+            raise KeyboardInterrupt
+
+    @classmethod
+    def deferred(cls, fn, *args):
+        cls.deferring = True
+        try:
+            return fn(*args)
+        finally:
+            cls.deferring = False
+            if cls.pending:
+                cls.pending = False
+                raise KeyboardInterrupt
+
+
 class Recorder:
     """The launcher's own ROS node: writes episode.csv from /coverage/costs and the dual weights."""
 
@@ -335,6 +361,9 @@ class Recorder:
 
     def spin(self, timeout_s: float) -> int:
         """Spin once; write every row that is complete; return the number of rows written."""
+        return _Interrupts.deferred(self._spin, timeout_s)
+
+    def _spin(self, timeout_s: float) -> int:
         import numpy as np
         from robot_node.gnn_exchange import weights_for_step
         self.executor.spin_once(timeout_sec=timeout_s)
@@ -547,12 +576,14 @@ def launch(args) -> dict:
         summary["stop_reason"] = f"error: {exc}"
         raise
     finally:
+        _Interrupts.deferring = True            # a second Ctrl-C must not cut the teardown short
         if bar is not None:
             bar.close()
+        # Children first: stopping them by PID must not wait on anything of ours.
+        exits = stack.stop()
         if recorder is not None:
             recorder.close()
         summary["rows_written"] = recorder.next_row if recorder is not None else 0
-        exits = stack.stop()
         summary["exits"] = exits
         killed = [n for n, e in exits.items() if e["killed"]]
         hung = [c.name for c in stack.children if c.returncode not in (0, None) and not c.killed
@@ -566,6 +597,10 @@ def launch(args) -> dict:
         summary["shm_left"] = sorted(left)
         summary["launcher_wall_s"] = time.monotonic() - t_launch
         (out / "launch_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        _Interrupts.deferring = False
+        if _Interrupts.pending:
+            _Interrupts.pending = False
+            raise KeyboardInterrupt
     from world_sim.run_log import plot_run
     summary["plot"] = str(plot_run(out / "episode.csv", out / "episode.png",
                                    f"ROS stack: {args.controller}, {args.formulation} coverage, "
@@ -578,13 +613,16 @@ def launch(args) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     # SIGTERM to the launcher behaves like Ctrl-C: unwind through launch()'s finally (stop every PID).
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGINT, _Interrupts.handler)
+    signal.signal(signal.SIGTERM, _Interrupts.handler)
     try:
         s = launch(args)
     except LaunchError as exc:
         print(f"launch_swarm: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        for sig in (signal.SIGINT, signal.SIGTERM):      # the teardown is done: more Ctrl-C changes nothing
+            signal.signal(sig, signal.SIG_IGN)
         print("launch_swarm: interrupted; every process stopped", file=sys.stderr)
         return 130
     keys = ("robots", "steps", "controller", "formulation", "discovery_s", "steps_per_s", "final_max_cost", "csv",

@@ -129,10 +129,15 @@ def _reap(proc, domain, timeout_s: float) -> tuple[str, str]:
         domain.release()
 
 
-def _interrupt(proc, domain, timeout_s: float = 60.0) -> str:
-    """Ctrl-C a background launcher (as a user would), reap it, free its domain; returns its stderr."""
+def _interrupt(proc, domain, timeout_s: float = 60.0, again_after_s: float | None = None) -> str:
+    """Ctrl-C a background launcher (as a user would; again after again_after_s if given), reap it,
+    free its domain; returns its stderr."""
     try:
         proc.send_signal(signal.SIGINT)
+        if again_after_s is not None:
+            time.sleep(again_after_s)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
     finally:
         _, err = _reap(proc, domain, timeout_s)
     return err

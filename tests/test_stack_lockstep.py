@@ -158,6 +158,8 @@ def test_launcher_refuses_without_profile(tmp_path, small_config):
 
 
 def test_ctrl_c_stops_every_process(tmp_path, small_config):
+    """Ctrl-C, and a second one during the teardown: every process is stopped by PID, every finished
+    row is kept and the summary says why the run stopped."""
     shm_before = _shm()
     out = tmp_path / "interrupted"
     proc, domain = _launch(out, small_config, "dcvt", 100000, background=True)
@@ -170,7 +172,7 @@ def test_ctrl_c_stops_every_process(tmp_path, small_config):
             time.sleep(0.2)
         assert proc.poll() is None, proc.communicate()
     finally:
-        err = _interrupt(proc, domain)
+        err = _interrupt(proc, domain, again_after_s=0.3)      # an impatient user: Ctrl-C twice
     assert proc.returncode == 130, err
     pids = json.loads((out / "pids.json").read_text())
     assert not [n for n, pid in pids.items() if _alive(pid)]
