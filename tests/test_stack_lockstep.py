@@ -224,8 +224,9 @@ def test_killed_robot_is_marked_dead_and_the_run_goes_on(tmp_path, small_config)
     for it, the episode finishes scored over the live robots, and its shared memory is cleaned."""
     shm_before = _shm()
     out = tmp_path / "killed"
-    steps = 150          # long enough that the run cannot end before the kill, even on a fast moment of this VM
-    proc, domain = _launch(out, small_config, "dcvt", steps, extra=["--step-timeout-s", "3"], background=True)
+    steps = 150          # capped at 30 steps/s: at least 5 s, so the run cannot end before the kill lands
+    proc, domain = _launch(out, small_config, "dcvt", steps, extra=["--step-timeout-s", "3", "--max-rate-hz", "30"],
+                           background=True)
     try:
         csv = out / "episode.csv"
         deadline = time.monotonic() + 120
