@@ -195,23 +195,31 @@ def main():
 
 
 def plot_loss(csv_path: Path, png_path: Path):
+    """Loss curves of one run, or of several stages in one CSV (a `stage` column, as the shipped model's
+    log): then epochs run on across stages, with a labelled line where each stage starts."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     rows = list(csv.DictReader(open(csv_path)))
     if not rows:
         return
-    ep = [int(r["epoch"]) for r in rows]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(ep, [float(r["train_loss"]) for r in rows], label="train")
-    ax.plot(ep, [float(r["val_loss"]) for r in rows], label="validation")
-    ax.set_xlabel("epoch")
+    staged = "stage" in rows[0]
+    ep = list(range(len(rows))) if staged else [int(r["epoch"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(8.3, 4.8) if staged else (6, 4))
+    ax.plot(ep, [float(r["train_loss"]) for r in rows], "o-" if staged else "-", ms=4, label="train")
+    ax.plot(ep, [float(r["val_loss"]) for r in rows], "o-" if staged else "-", ms=4,
+            label="validation (split of that stage)" if staged else "validation")
+    for i, r in enumerate(rows):
+        if staged and (i == 0 or r["stage"] != rows[i - 1]["stage"]):
+            ax.axvline(i - 0.5, color="0.7", lw=1)
+            ax.text(i - 0.35, 0.97, r["stage"], rotation=90, va="top", fontsize=8, transform=ax.get_xaxis_transform())
+    ax.set_xlabel("epoch (all stages in order)" if staged else "epoch")
     ax.set_ylabel("MSE (normalised actions)")
     ax.set_yscale("log")
     ax.grid(True, alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8, loc="lower left") if staged else ax.legend()
     fig.tight_layout()
-    fig.savefig(png_path, dpi=120)
+    fig.savefig(png_path, dpi=100 if staged else 120)
     plt.close(fig)
 
 
