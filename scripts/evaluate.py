@@ -157,11 +157,12 @@ def plot_constrained(rows, controllers, out: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for c in controllers:
+    for i, c in enumerate(controllers):     # one colour per controller, as in the paper's figure
         rs = [r for r in rows if r["controller"] == c]
         mus = [r["mu"] for r in rs]
-        ax.plot(mus, [r["infeasible_fields_pct"] for r in rs], "o-", label=f"{c} (fields)")
-        ax.plot(mus, [r["infeasible_problems_pct"] for r in rs], "s--", label=f"{c} (problems)")
+        color = f"C{i}"
+        ax.plot(mus, [r["infeasible_fields_pct"] for r in rs], "o-", color=color, label=f"{c} (fields)")
+        ax.plot(mus, [r["infeasible_problems_pct"] for r in rs], "s--", color=color, label=f"{c} (problems)")
     ax.set_xlabel("constraint level mu")
     ax.set_ylabel("infeasible [%]")
     ax.grid(True, alpha=0.3)
