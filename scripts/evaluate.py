@@ -157,7 +157,7 @@ def plot_constrained(rows, controllers, out: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for i, c in enumerate(controllers):     # one colour per controller, as in the paper's figure
+    for i, c in enumerate(controllers):     # one colour per controller; fields solid, problems dashed
         rs = [r for r in rows if r["controller"] == c]
         mus = [r["mu"] for r in rs]
         color = f"C{i}"
