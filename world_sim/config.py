@@ -7,6 +7,7 @@ file with :func:`load_config`; an unknown key, a wrong type or an out-of-range v
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -101,6 +102,53 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
+class RuntimeConfig:
+    """How the ROS nodes run (not what the world is): stepping, timeouts, the GNN transport.
+
+    Every node reads these as ROS parameters ``runtime.<key>`` (``--ros-args -p`` or
+    ``--params-file``); the launcher's flags are thin overrides of the same keys."""
+    lockstep: bool = _f(True, "choice: world_sim waits for every live robot's command (bit-exact runs)")
+    rate_hz: float = _f(2.0, "paper, Fig. ablation caption: 0.5 s steps, so 2 Hz in real time", lo=0.0,
+                        lo_open=True, hi=1000.0)
+    max_rate_hz: float = _f(0.0, "choice: lockstep steps no faster than this; 0 = as fast as the robots answer",
+                            lo=0.0, hi=1000.0)
+    step_timeout_s: float = _f(20.0, "choice: a live robot silent this long in a step is marked dead", lo=0.0,
+                               lo_open=True, hi=86400.0)
+    first_step_timeout_s: float = _f(120.0, "choice: step 0 includes model warm-up and first subscriptions",
+                                     lo=0.0, lo_open=True, hi=86400.0)
+    round_timeout_s: float = _f(5.0, "choice: a quarter of step_timeout_s, so a robot gives up on a silent "
+                                "peer before world_sim gives up on the robot", lo=0.0, lo_open=True, hi=86400.0)
+    first_round_timeout_s: float = _f(120.0, "choice: a first round or an unmatched link waits for discovery",
+                                      lo=0.0, lo_open=True, hi=86400.0)
+    packet_timeout_s: float = _f(5.0, "choice: a GNN round waits this long for a packet, then goes on without "
+                                 "that link (default: round_timeout_s)", lo=0.0, lo_open=True, hi=86400.0)
+    dual_wait_s: float = _f(5.0, "choice: a due dual update not received this long keeps the last weights",
+                            lo=0.0, lo_open=True, hi=86400.0)
+    start_timeout_s: float = _f(300.0, "choice: the launcher gives up when step 0 has not come by then",
+                                lo=0.0, lo_open=True, hi=86400.0)
+    gnn_mode: str = _f("exact", "paper, Communication: exact L x K rounds; delayed = one packet per step",
+                       choices=("exact", "delayed"))
+    gnn_loss: float = _f(0.0, "choice: injected GNN packet loss at the sender (tests, experiments)", lo=0.0,
+                         hi=0.999999)
+    loss_seed: int = _f(0, "choice: seed of the injected loss", lo=0, hi=2**63 - 1)
+    cmd_vel_type: str = _f("twist_stamped", "pac-ws: TwistStamped cmd_vel; plain Twist for simple drivers",
+                           choices=("twist_stamped", "twist"))
+    external_robots: tuple = _f((), "choice: robots driven by their own driver on /<ns>/pose (real robots)")
+    external_timeout_s: float = _f(2.0, "choice: an external robot whose driver is silent this long is dead",
+                                   lo=0.0, lo_open=True, hi=86400.0)
+    run_id: int = _f(0, "choice: the launch's random run identity; 0 = bound at the first valid WorldInfo",
+                     lo=0, hi=2**63 - 1)
+
+    def __post_init__(self):
+        bad = [i for i in self.external_robots if not (isinstance(i, int) and not isinstance(i, bool)) or i < 0]
+        if bad:
+            raise ConfigError(f"config key 'runtime.external_robots' must be robot indices >= 0, got {bad!r}")
+        if len(set(self.external_robots)) != len(self.external_robots):
+            raise ConfigError(f"config key 'runtime.external_robots' repeats an index: "
+                              f"{list(self.external_robots)}")
+
+
+@dataclass(frozen=True)
 class Config:
     world: WorldConfig = field(default_factory=WorldConfig)
     fields: FieldsConfig = field(default_factory=FieldsConfig)
@@ -111,6 +159,7 @@ class Config:
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     dual: DualConfig = field(default_factory=DualConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self):
         _check_cross(self)
@@ -136,6 +185,8 @@ def _type_ok(expected: type, value: Any) -> bool:
         return isinstance(value, int) and not isinstance(value, bool)
     if expected is float:
         return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if expected is tuple:
+        return isinstance(value, (list, tuple)) and all(_type_ok(int, v) for v in value)
     return isinstance(value, expected)
 
 
@@ -147,7 +198,7 @@ def _build_section(cls, data: Mapping[str, Any], prefix: str):
         if key not in known:
             raise ConfigError(f"unknown config key '{prefix}.{key}' (known: {', '.join(sorted(known))})")
     kwargs = {}
-    types = {"float": float, "int": int, "bool": bool, "str": str}
+    types = {"float": float, "int": int, "bool": bool, "str": str, "tuple": tuple}
     for name, f in known.items():
         if name not in data:
             continue
@@ -164,7 +215,7 @@ def _build_section(cls, data: Mapping[str, Any], prefix: str):
             raise ConfigError(f"config key '{path}' must be {op} {lo}, got {value!r}")
         if hi is not None and value > hi:
             raise ConfigError(f"config key '{path}' must be <= {hi}, got {value!r}")
-        kwargs[name] = float(value) if expected is float else value
+        kwargs[name] = float(value) if expected is float else tuple(value) if expected is tuple else value
     return cls(**kwargs)
 
 
@@ -183,6 +234,9 @@ def _check_cross(cfg: Config) -> None:
     if s.local_map_px % s.cnn_map_px:
         raise ConfigError(f"config key 'sensing.local_map_px' ({s.local_map_px}) must be a multiple of "
                           f"'sensing.cnn_map_px' ({s.cnn_map_px}) for area downsampling")
+    bad = [i for i in cfg.runtime.external_robots if i >= cfg.robots.num_robots]
+    if bad:
+        raise ConfigError(f"config key 'runtime.external_robots' ({bad}) not in 0..{cfg.robots.num_robots - 1}")
     if s.sensor_window_px % 2 or s.local_map_px % 2:
         raise ConfigError(f"config keys 'sensing.sensor_window_px' ({s.sensor_window_px}) and "
                           f"'sensing.local_map_px' ({s.local_map_px}) must be even (robot-centred windows)")
@@ -227,9 +281,55 @@ def dump_toml(cfg: Config) -> str:
             if isinstance(value, bool):
                 text = "true" if value else "false"
             elif isinstance(value, str):
-                text = f'"{value}"'
+                text = json.dumps(value)
+            elif isinstance(value, (list, tuple)):
+                text = "[" + ", ".join(repr(v) for v in value) + "]"
             else:
                 text = repr(value)
             lines.append(f"{key} = {text}")
         lines.append("")
     return "\n".join(lines)
+
+
+# -- the schema as flat "section.key" values: what the nodes declare as ROS parameters ----------
+@dataclass(frozen=True)
+class KeySpec:
+    name: str              # "section.key"
+    type: type             # float, int, bool, str or tuple (of ints)
+    default: Any
+    source: str
+    lo: Any = None
+    hi: Any = None
+    lo_open: bool = False
+    choices: tuple | None = None
+
+
+def key_specs() -> list[KeySpec]:
+    """Every config key with its type, default, source and range, in schema order."""
+    types = {"float": float, "int": int, "bool": bool, "str": str, "tuple": tuple}
+    out = []
+    for sec in dataclasses.fields(Config):
+        cls = globals()[sec.type] if isinstance(sec.type, str) else sec.type
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            out.append(KeySpec(f"{sec.name}.{f.name}", types[f.type] if isinstance(f.type, str) else f.type,
+                               f.default, m.get("source", ""), m.get("lo"), m.get("hi"), bool(m.get("lo_open")),
+                               m.get("choices")))
+    return out
+
+
+def flatten(cfg: Config) -> dict[str, Any]:
+    """{"section.key": value} for every key (tuples as lists), the layout of a ROS params file."""
+    return {f"{sec}.{k}": (list(v) if isinstance(v, tuple) else v)
+            for sec, values in cfg.to_dict().items() for k, v in values.items()}
+
+
+def config_from_flat(flat: Mapping[str, Any]) -> Config:
+    """Inverse of :func:`flatten`, checked like a TOML file (unknown keys, types, ranges)."""
+    data: dict = {}
+    for path, value in flat.items():
+        section, _, key = str(path).partition(".")
+        if not key:
+            raise ConfigError(f"unknown config key '{path}'")
+        data.setdefault(section, {})[key] = value
+    return config_from_dict(data)

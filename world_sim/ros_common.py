@@ -178,3 +178,76 @@ def guard(node, fn):
             if getattr(node, "fatal", None) is None:
                 node.fatal = exc
     return wrapped
+
+
+# -- the one config schema as ROS parameters -----------------------------------------------------
+def declare_config(node, base):
+    """Declare every config key as a read-only ROS parameter ``section.key`` (description = its
+    source, range = its schema bounds), defaulting to ``base``; returns the Config the parameters
+    give, checked by the schema.  So ``--ros-args -p runtime.step_timeout_s:=5.0`` and
+    ``--params-file`` set any key; a mistyped or out-of-range value is a ConfigError naming it."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.parameter import Parameter
+    from .config import ConfigError, config_from_flat, flatten, key_specs
+
+    ptype = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
+             bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
+             tuple: ParameterType.PARAMETER_INTEGER_ARRAY}
+    values = flatten(base)
+    flat = {}
+    for spec in key_specs():
+        d = ParameterDescriptor(name=spec.name, type=ptype[spec.type], read_only=True,
+                                description=spec.source + (f"; one of {list(spec.choices)}" if spec.choices else ""))
+        if spec.type is float and spec.lo is not None and spec.hi is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi))]
+        elif spec.type is int and spec.lo is not None:
+            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(2**63 - 1 if spec.hi is None
+                                                                                    else spec.hi), step=1)]
+        value = values[spec.name]
+        try:
+            if spec.type is tuple:
+                p = node.declare_parameter(spec.name, Parameter.Type.INTEGER_ARRAY, d) if not value else \
+                    node.declare_parameter(spec.name, [int(v) for v in value], d)
+                got = p.value
+                flat[spec.name] = [] if got is None else [int(v) for v in got]
+            else:
+                flat[spec.name] = node.declare_parameter(spec.name, value, d).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise ConfigError(f"ROS parameter '{spec.name}': {exc}") from None
+    return config_from_flat(flat)
+
+
+def declare_options(node, options: dict) -> dict:
+    """Declare a node's own read-only parameters ``{name: (default, description)}``; returns their values."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    return {name: node.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True)).value
+            for name, (default, text) in options.items()}
+
+
+def split_argv(argv: list[str] | None) -> tuple[list[str], list[str]]:
+    """(our arguments, ROS arguments): everything from the first ``--ros-args`` on is rclpy's."""
+    import sys as _sys
+    argv = list(_sys.argv[1:] if argv is None else argv)
+    k = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    return argv[:k], argv[k:]
+
+
+def base_config(argv: list[str] | None, description: str):
+    """A node's command line: ``[--config run.toml] [--ros-args ...]``.  Returns (the TOML config,
+    or the schema defaults, as the parameters' defaults; the ROS arguments).  A bad file is a
+    ConfigError before rclpy starts."""
+    import argparse
+    from .config import load_config
+    ours, ros_args = split_argv(argv)
+    ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default=None, help="TOML config: the defaults of the ROS parameters "
+                                                   "'<section>.<key>' (--ros-args -p / --params-file win)")
+    args = ap.parse_args(ours)
+    return load_config(args.config), ["--ros-args"] + ros_args[1:] if ros_args else []
+
+
+def params_file_text(node_name: str, parameters: dict) -> str:
+    """A ROS 2 params file (``/**: ros__parameters:``; JSON is YAML) for one node."""
+    import json
+    return json.dumps({"/**": {"ros__parameters": parameters}}, indent=1) + "\n"

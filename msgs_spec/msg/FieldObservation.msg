@@ -1,5 +1,6 @@
 # A robot's local sensor window over all importance density fields (IDFs).
 std_msgs/Header header        # stamp = observation time; frame_id = world frame
+uint64 run_id                 # run identity drawn by the launcher, announced on /world/info; other ids are dropped
 string robot                  # robot namespace, e.g. robot_3
 uint32 step                   # simulation/control step index
 int32 origin_col_px           # window origin column in world pixels (may be negative)

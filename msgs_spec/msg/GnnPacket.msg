@@ -5,6 +5,7 @@
 uint8 MODE_EXACT = 0
 uint8 MODE_DELAYED = 1
 std_msgs/Header header        # stamp = simulation time of the step (step * dt); frame_id = world frame
+uint64 run_id                 # run identity drawn by the launcher, announced on /world/info; other ids are dropped
 string sender                 # robot namespace, e.g. robot_3 (must match the topic's namespace)
 uint32 step                   # simulation/control step index
 uint8 mode                    # MODE_EXACT or MODE_DELAYED

@@ -1,5 +1,6 @@
 # Static facts of one episode, published once by world_sim (transient-local: late joiners get it).
 std_msgs/Header header        # stamp = publish time
+uint64 run_id                 # run identity drawn by the launcher, announced on /world/info; other ids are dropped
 uint64 seed                   # environment seed (fields, starts, thresholds)
 string formulation            # "fair" or "constrained"
 uint16 num_robots             # N
