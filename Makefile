@@ -14,7 +14,7 @@ run: setup
 	$(PY) scripts/main.py $(RUN_ARGS)
 
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=15 -m "" tests
 
 setup: $(MSGS_STAMP)
 

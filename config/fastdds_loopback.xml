@@ -1,13 +1,20 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
-  Fast DDS 2.14 profile that keeps all DDS traffic on this host (load it with
-  FASTRTPS_DEFAULT_PROFILES_FILE; the FASTDDS_ name is ignored by 2.14).
-  - builtin transports off: no multicast, nothing bound on external interfaces;
-  - transports: SHM and UDPv4 whitelisted to 127.0.0.1. User data travels on UDPv4
-    127.0.0.1 because defaultUnicastLocatorList names only that locator: with SHM data
-    locators (that list removed) a 16-robot lockstep LPAC run here went 2.4-3.2 -> 1.4 steps/s;
-  - maxInitialPeersRange 128: unicast discovery probes this many participant ports
-    on 127.0.0.1 (the rmw default of 32 caps a domain at ~32 processes).
+  Fast DDS 2.14 profile that keeps all DDS traffic on this host and binds every socket to
+  127.0.0.1 (load it with FASTRTPS_DEFAULT_PROFILES_FILE; the FASTDDS_ name is ignored by 2.14).
+  - Used with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (project rule). Under LOCALHOST rmw_fastrtps
+    (Jazzy) appends its own SHM and UDPv4 transports to these, the UDPv4 one with no whitelist, and
+    Fast DDS binds that transport's two send-only sockets on 0.0.0.0 and on the interface address
+    (ephemeral ports; measured, docs/ros_stack.md, "Loopback only: what binds where"). No setting in
+    this file reaches that transport; every receiving socket stays on 127.0.0.1.
+  - builtin transports off; metatraffic unicast on 127.0.0.1 and no multicast locator, so no
+    multicast socket (Fast DDS adds 239.255.0.1 only when both metatraffic lists are empty);
+  - transports: SHM and UDPv4 whitelisted to 127.0.0.1 (the whitelist also binds the UDPv4
+    send socket to 127.0.0.1). User data travels on UDPv4 127.0.0.1 because
+    defaultUnicastLocatorList names only that locator: with SHM data locators (that list
+    removed) a 16-robot lockstep LPAC run here went 2.4-3.2 -> 1.4 steps/s;
+  - initial peer 127.0.0.1 with maxInitialPeersRange 128: unicast discovery probes this many
+    participant ports on 127.0.0.1 (the rmw's LOCALHOST value of 32 caps a domain at ~32 processes).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

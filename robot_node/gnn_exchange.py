@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from dual_coordinator.dual import weights_for_step  # noqa: F401 - the robots' use of it
 from .lpac import LpacNet, delayed_robot_step, neighbour_sum, pack_delayed, unpack_delayed
 
 
@@ -57,24 +58,6 @@ def subscription_targets(own_id: int, own_pos: np.ndarray, positions: dict[int, 
     return {j for j, q in positions.items()
             if j != own_id and (live is None or j in live)
             and ((np.asarray(q, np.float64) - p) ** 2).sum() <= reach * reach}
-
-
-def weights_for_step(updates: dict[int, tuple[int, np.ndarray]], step: int, period_steps: int,
-                     lockstep: bool = True):
-    """The field weights that hold for the action at ``step``, or None while they are still due.
-
-    ``updates`` maps update_index -> (valid_from_step, weights).  The weights for step t are those
-    valid from the latest update step <= t.  In lockstep, update k = floor(t / T) is due at step kT
-    and the robot waits for it (None); in real time it takes the latest it has.
-    """
-    usable = [(vf, k, w) for k, (vf, w) in updates.items() if vf <= step]
-    if lockstep:
-        due = step // period_steps
-        if due not in updates or updates[due][0] > step:
-            return None
-    if not usable:
-        return None
-    return max(usable, key=lambda u: (u[0], u[1]))[2]
 
 
 MODE_EXACT, MODE_DELAYED = 0, 1      # coverage_interfaces/GnnPacket.MODE_*

@@ -31,6 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from scripts.swarm.spec import LaunchSpec  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 from world_sim.ros_common import set_parent_death_signal  # noqa: E402
 
@@ -50,16 +51,12 @@ def _traces(out: Path, n: int):
 
 def bench_one(n: int, args, model: str | None) -> dict:
     out = Path(args.out) / f"n{n}"
-    argv = ["--robots", str(n), "--steps", str(args.steps), "--controller", "lpac", "--formulation", "fair",
-            "--out", str(out), "--spawn", args.spawn, "--no-progress", "--gnn", args.gnn]
-    if args.config:
-        argv += ["--config", args.config]
-    if model:
-        argv += ["--model", model]
+    # --overwrite: a rerun of the benchmark replaces its earlier runs
+    spec = LaunchSpec(n, args.steps, "lpac", "fair", str(out), overwrite=True, config=args.config, model=model,
+                      spawn=args.spawn, no_progress=True, gnn=args.gnn)
     t0 = time.monotonic()
-    # One launcher process per run: a process that already ran rclpy must not fork nodes.
-    r = subprocess.run([sys.executable, str(Path(__file__).resolve().parent / "launch_swarm.py")] + argv,
-                       capture_output=True, text=True, preexec_fn=set_parent_death_signal)   # dies with us
+    # One launcher process per run: each run's own domain claim and fork server.
+    r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
     if r.returncode != 0:
         raise SystemExit(f"bench_stack: launch_swarm.py failed for N={n} (code {r.returncode}):\n{r.stderr[-3000:]}")
     s = json.loads((out / "launch_summary.json").read_text())

@@ -26,23 +26,22 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from scripts.swarm.spec import LaunchSpec  # noqa: E402
+
 VARIANTS = {
-    "exact": [],
-    "loss10": ["--gnn-loss", "0.1"],
-    "delayed": ["--gnn", "delayed"],
+    "exact": {},
+    "loss10": {"gnn_loss": 0.1},
+    "delayed": {"gnn": "delayed"},
 }
 
 
 def run_one(args, variant: str, seed: int) -> dict:
     out = Path(args.out) / f"{variant}_seed{seed}"
-    cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(args.robots), "--steps",
-           str(args.steps), "--controller", "lpac", "--formulation", "fair", "--seed", str(seed), "--out", str(out),
-           "--no-progress", "--packet-timeout-s", str(args.packet_timeout_s), "--loss-seed", str(seed),
-           *VARIANTS[variant]]
-    if args.config:
-        cmd += ["--config", args.config]
-    if args.model:
-        cmd += ["--model", args.model]
+    # --overwrite: a rerun of the evaluation replaces its earlier runs
+    spec = LaunchSpec(args.robots, args.steps, "lpac", "fair", str(out), overwrite=True, config=args.config,
+                      seed=seed, model=args.model, no_progress=True, packet_timeout_s=args.packet_timeout_s,
+                      loss_seed=seed, **VARIANTS[variant])
+    cmd = spec.command()
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"{variant} seed {seed} failed ({r.returncode}):\n{r.stderr[-3000:]}")

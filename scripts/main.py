@@ -25,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from robot_node.registry import DEFAULT_MODEL  # noqa: E402
 from scripts.launch_swarm import main as launch_main  # noqa: E402
 
-DEFAULTS = ["--robots", "8", "--steps", "100", "--formulation", "fair", "--out", "runs/main"]
+# --overwrite: the main job reruns into runs/main, replacing the run before
+DEFAULTS = ["--robots", "8", "--steps", "100", "--formulation", "fair", "--out", "runs/main", "--overwrite"]
 
 
 def main() -> int:

@@ -2,17 +2,22 @@
 
 Every process we start gets:
   - RMW_IMPLEMENTATION=rmw_fastrtps_cpp
-  - ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (project rule)
   - ROS_DOMAIN_ID: one per run, so concurrent runs on a host never hear each other
   - FASTRTPS_DEFAULT_PROFILES_FILE=config/fastdds_loopback.xml: all traffic on
-    127.0.0.1/SHM and discovery past the rmw's 32-process cap. If that file failed to
-    load, Fast DDS would silently fall back to multicast on all interfaces, so a missing
-    file is an error here.
+    127.0.0.1, every socket bound to 127.0.0.1, and discovery past the rmw's 32-process
+    cap. If that file failed to load, Fast DDS would silently fall back to multicast on
+    all interfaces, so a missing file is an error here.
+  - ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (project rule). With it rmw_fastrtps (Jazzy)
+    appends its own UDPv4 transport, with no interface whitelist, to the profile's; that
+    transport binds two send-only sockets (0.0.0.0 and the host's interface address, ephemeral
+    ports) that no RTPS traffic reaches: every receiving socket is on 127.0.0.1
+    (docs/ros_stack.md, "Loopback only: what binds where").
 
 Real robots talk across hosts (e.g. through a bridge) and opt out of the loopback
 profile explicitly with COVERAGE_DDS_PROFILE=none: then FASTRTPS_DEFAULT_PROFILES_FILE
-is left as the base environment has it. COVERAGE_DDS_PROFILE=<path> uses another
-profile file instead; unset or empty means PROFILE_PATH.
+is left as the base environment has it. COVERAGE_DDS_PROFILE=<path>
+uses another profile file instead (which must keep itself on loopback); unset or empty means
+PROFILE_PATH.
 
 The rest of the environment is passed through unchanged: the ROS wheels re-exec Python
 once to set LD_LIBRARY_PATH and mark it with _ROS_WHEELS_BOOTSTRAP_COMPLETE=1; a child
@@ -45,12 +50,17 @@ class DomainClaim(int):
     inherited by children, so the claiming process (the launcher) must outlive the run.
     """
 
-    _fd: int | None
+    _fds: list[int] = []
+
+    @classmethod
+    def _holding(cls, domain_id: int, fds: list[int]) -> "DomainClaim":
+        claim = cls(domain_id)
+        claim._fds = list(fds)
+        return claim
 
     def release(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)  # closing drops the flock
-            self._fd = None
+        while self._fds:
+            os.close(self._fds.pop())  # closing drops the flock
 
     def __enter__(self) -> "DomainClaim":
         return self
@@ -80,6 +90,21 @@ def _ports_free(domain_id: int) -> bool:
     return True
 
 
+def participants_present(domain_id: int, max_participants: int = 32) -> bool:
+    """True if a DDS participant holds one of the domain's first unicast metatraffic ports on
+    127.0.0.1 (7410 + 250 id + 2 k): someone is in the domain, whether or not its names are known yet."""
+    base = 7410 + 250 * domain_id
+    for k in range(max_participants):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", base + 2 * k))
+            except OSError as e:
+                if e.errno == errno.EADDRINUSE:
+                    return True
+                raise
+    return False
+
+
 def free_domain_id(rng: random.Random | None = None) -> DomainClaim:
     """Claim a ROS domain id in 1..100 that no other run on this host is using.
 
@@ -90,23 +115,52 @@ def free_domain_id(rng: random.Random | None = None) -> DomainClaim:
     that holds the lock; keep it referenced for as long as the run lasts.
     """
     rng = rng or random.Random()
-    os.makedirs(LOCK_DIR, exist_ok=True)
     ids = list(DOMAIN_RANGE)
     rng.shuffle(ids)
     for i in ids:
-        fd = os.open(os.path.join(LOCK_DIR, f"{i}.lock"), os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        fd = _try_lock(_lock_path(i))
+        if fd is None:
             continue
         if not _ports_free(i):
             os.close(fd)
             continue
-        claim = DomainClaim(i)
-        claim._fd = fd
-        return claim
+        return DomainClaim._holding(i, [fd])
     raise RuntimeError(f"no free ROS domain id in {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1}")
+
+
+class DomainBusy(RuntimeError):
+    """Another launcher runs in this domain."""
+
+
+def claim_for_launch(domain_id: int) -> DomainClaim:
+    """A launcher's hold on its domain, also when the domain came from the environment.
+
+    Two locks: ``<id>.launch.lock`` (one launcher per domain: DomainBusy when another launcher holds
+    it) and, when free, the domain's claim ``<id>.lock`` (so free_domain_id skips it).  The claim may
+    be held already by whoever chose the domain for us (a test, a benchmark): that is not a conflict.
+    """
+    fd = _try_lock(os.path.join(LOCK_DIR, f"{int(domain_id)}.launch.lock"))
+    if fd is None:
+        raise DomainBusy(f"ROS_DOMAIN_ID={int(domain_id)} is in use by another launcher on this host")
+    claim = _try_lock(_lock_path(int(domain_id)))
+    return DomainClaim._holding(int(domain_id), [fd] + ([] if claim is None else [claim]))
+
+
+def _lock_path(domain_id: int) -> str:
+    os.makedirs(LOCK_DIR, exist_ok=True)
+    return os.path.join(LOCK_DIR, f"{domain_id}.lock")
+
+
+def _try_lock(path: str) -> int | None:
+    """An fd holding an exclusive flock on ``path``, or None when another open file holds it."""
+    os.makedirs(LOCK_DIR, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
 
 
 def ros_environment(domain_id: int | None = None, base: dict | None = None) -> dict:
@@ -140,6 +194,8 @@ def shm_clean(venv_bin: str | None = None) -> bool:
 
     Runs `<venv_bin>/fastdds shm clean` (default: this interpreter's bin dir); it only
     removes segments whose owner is gone. Returns False if the tool is absent or fails.
+    Seen to remove segments of other live runs too (issue 14, case 11): a launcher cleans up after
+    its own run with scripts.swarm.shm.clean instead.
     """
     venv_bin = venv_bin or os.path.dirname(sys.executable)
     tool = os.path.join(venv_bin, "fastdds")

@@ -1,9 +1,7 @@
 """Shared by the ROS stack tests: the small test world, launching a run in its own domain, and the
 process-hygiene and trace checks."""
-import glob
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -15,6 +13,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from scripts import ros_env  # noqa: E402
+from scripts.swarm import shm  # noqa: E402
+from scripts.swarm.spec import LaunchSpec  # noqa: E402
 
 SMALL = """
 [world]
@@ -33,26 +33,18 @@ N, STEPS = 6, 30
 
 
 def _shm():
-    return set(glob.glob("/dev/shm/fastrtps_*"))
+    return shm.snapshot()
 
 
 def _leaked_shm(before: set, settle_s: float = 3.0) -> set:
     """Fast DDS segments created since ``before`` that no live process maps: left by a dead process.
 
     Other runs may use DDS on this host at the same time, so a new file alone proves nothing: a live
-    owner maps its segment (the ``_el`` lock files are never mapped). Polled a little: a concurrent
-    launcher cleans its own.
+    owner maps its segment (scripts/swarm/shm.py).  Polled a little: a concurrent launcher cleans its own.
     """
     deadline = time.monotonic() + settle_s
     while True:
-        new = {os.path.basename(f) for f in _shm() - before if not f.endswith(("_el", "_sl"))}
-        mapped = set()
-        for maps in glob.glob("/proc/[0-9]*/maps"):
-            try:
-                mapped.update(re.findall(r"/dev/shm/(fastrtps_\S+)", Path(maps).read_text()))
-            except OSError:
-                pass
-        leaked = new - mapped
+        leaked = shm.unmapped_new(before)
         if not leaked or time.monotonic() > deadline:
             return leaked
         time.sleep(0.5)
@@ -75,9 +67,8 @@ def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), time
     """Run scripts/launch_swarm.py in a domain of its own (claimed here unless given, held for the run)."""
     domain = ros_env.free_domain_id() if domain is None else domain
     env = ros_env.ros_environment(domain)
-    cmd = [sys.executable, str(REPO / "scripts" / "launch_swarm.py"), "--robots", str(robots), "--steps", str(steps),
-           "--controller", controller, "--formulation", "fair", "--out", str(out), "--config", str(config),
-           "--no-progress", *extra]
+    cmd = LaunchSpec(robots, steps, controller, "fair", str(out), config=str(config), no_progress=True).command() + \
+        list(extra)
     if background:
         return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True), domain
@@ -91,11 +82,12 @@ def _launch(out: Path, config: Path, controller: str, steps: int, extra=(), time
 
 
 def _check_hygiene(out: Path, shm_before: set, robots=N, processes=None, sigkilled=()):
-    """Every process the run ever started is gone (``processes``: how many, default N + 2), none was
-    SIGKILLed by the launcher, each exited cleanly (but those named in ``sigkilled``, killed by the
-    test), and no Fast DDS shared memory is left."""
+    """Every process the run ever started is gone (``processes``: how many besides the recorder, default
+    N + 2), none was SIGKILLed by the launcher, each exited cleanly (but those named in ``sigkilled``,
+    killed by the test), and no Fast DDS shared memory is left."""
     pids = json.loads((out / "pids.json").read_text())
-    assert len(pids) == (robots + 2 if processes is None else processes), pids
+    assert "recorder" in pids, pids
+    assert len(pids) - 1 == (robots + 2 if processes is None else processes), pids
     alive = [name for name, pid in pids.items() if _alive(pid)]
     assert not alive, f"processes left running: {alive}"
     summary = json.loads((out / "launch_summary.json").read_text())

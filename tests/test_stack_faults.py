@@ -6,8 +6,7 @@ Real processes over real DDS, each run in its own domain (see tests/stack_helper
 - a dual_coordinator killed and restarted resumes from its last lambda: the run equals an
   uninterrupted in-process episode bit for bit;
 - a robot node killed and restarted rejoins with maps rebuilt from fresh observations;
-- malformed, spoofed and out-of-range packets, beacons and commands are dropped, counted per peer,
-  logged once per peer and kind, and change nothing;
+- (malformed, spoofed, out-of-range and foreign input: tests/test_bus_flood.py);
 - a bad config or model fails in the launcher before any process starts;
 - an external robot (a stand-in driver on /<ns>/pose and /<ns>/cmd_vel) is read, sensed and scored,
   and marked dead when its driver stops;
@@ -25,30 +24,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.stack_helpers import N, REPO, SMALL, _check_hygiene, _launch, _reap, _shm, _traces
+from tests.stack_helpers import N, REPO, _check_hygiene, _launch, _reap, _shm, _traces
 from scripts import ros_env
 from world_sim.config import load_config
 
-
-@pytest.fixture(scope="module")
-def small_config(tmp_path_factory):
-    path = tmp_path_factory.mktemp("faults") / "small.toml"
-    path.write_text(SMALL.format(seed=1))
-    return path
+pytestmark = [pytest.mark.ros, pytest.mark.slow]     # real processes over DDS
 
 
-@pytest.fixture(scope="module")
-def random_model(tmp_path_factory, small_config):
-    """Random LPAC weights whose actions mostly saturate, so that robots move."""
-    import torch
-    from robot_node.lpac import LpacPolicy
-    cfg = load_config(small_config, {"robots.num_robots": N})
-    torch.manual_seed(0)
-    policy = LpacPolicy.new(cfg)
-    policy.net.action_std.fill_(10.0)
-    path = tmp_path_factory.mktemp("model") / "random_lpac.pt"
-    policy.save(path)
-    return path
+# small_config and random_model: tests/conftest.py
 
 
 def _rows(out: Path):
@@ -230,72 +213,6 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_ti
         assert all(2 in r["live"] for r in rows[world["revived"]["2"][-1]:])
 
 
-def test_bad_input_is_dropped_counted_and_changes_nothing(tmp_path, small_config, random_model):
-    """An injector floods every robot's GNN topic, the beacon topic and a cmd_vel topic with malformed,
-    spoofed and out-of-range messages during an LPAC run: nothing crashes, every kind is counted per
-    peer and logged once, and the decentralized actions still equal the batched network."""
-    from robot_node.lpac import LpacPolicy
-    from world_sim.world import comm_adjacency
-    steps = 12
-    cfg = load_config(small_config, {"robots.num_robots": N})
-    shm_before = _shm()
-    out = tmp_path / "bad_input"
-    # The injector starts first, so that it is discovered and hears the step ticks from step 0 on
-    # (its past-step packets need the current step); a short run otherwise ends before it joins.
-    domain = ros_env.free_domain_id()
-    inj = subprocess.Popen([sys.executable, str(REPO / "tests" / "inject_bad_input.py"), "--robots", str(N),
-                            "--cmd-robot", "0", "--features", str(cfg.model.cnn_feature_dim),
-                            "--size-m", str(cfg.world.size_m)],
-                           env=ros_env.ros_environment(domain), cwd=REPO, stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True)
-    try:
-        assert inj.stdout.readline().strip() == "injector: ready", inj.poll()
-        proc, _ = _launch(out, small_config, "lpac", steps, background=True, domain=domain,
-                          extra=["--model", str(random_model), "--trace-inputs"])
-        _finish(proc, domain, out)
-    finally:
-        inj.send_signal(signal.SIGTERM)
-        inj_out = inj.communicate(timeout=30)[0]
-        domain.release()
-    assert inj.returncode == 0, inj_out
-    _check_hygiene(out, shm_before)
-    tr = _traces(out)
-    policy = LpacPolicy.load(random_model, cfg)
-    px = cfg.sensing.cnn_map_px
-    for t in range(steps):
-        recs = [tr[i][t] for i in range(N)]
-        pos = np.array([r["pos"] for r in recs])
-        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, px, px)
-        np.testing.assert_allclose(np.array([r["action"] for r in recs]),
-                                   policy.act_batched(inputs, comm_adjacency(pos, cfg.comm.comm_radius_m)),
-                                   atol=1e-5, rtol=0, err_msg=f"step {t}")
-    bad = {}
-    for i in range(N):
-        for key, n in tr[i][steps - 1]["bad_input"].items():
-            bad.setdefault(key, 0)
-            bad[key] += n
-    kinds = {}
-    for key, n in bad.items():
-        kinds[key.rsplit(":", 1)[1]] = kinds.get(key.rsplit(":", 1)[1], 0) + n
-    # on the GNN topics (each counted per peer), and on the beacon topic
-    for kind in ("wrong_length", "non_finite", "spoofed_sender", "future_step", "outside_world", "stale_step",
-                 "unknown_sender"):
-        assert kinds.get(kind, 0) > 0, (kind, bad)
-    assert bad.get("beacon sender 'robot_99':unknown_sender", 0) > 0 and bad.get("robot_1:spoofed_sender", 0) > 0
-    # logged once per peer and kind, however many arrived
-    for i in range(N):
-        log = (out / "logs" / f"robot_{i}.log").read_text()
-        for key, n in tr[i][steps - 1]["bad_input"].items():
-            src, kind = key.rsplit(":", 1)
-            assert log.count(f"dropped {kind} input from {src}:") == 1, (i, key, n)
-    world = json.loads((out / "world_sim_summary.json").read_text())
-    assert world["bad_commands"].get("robot_0:non_finite_velocity", 0) > 0, world["bad_commands"]
-    assert world["bad_commands"].get("robot_0:over_speed", 0) > 0, world["bad_commands"]
-    pos = np.array([r["positions_m"] for r in _rows(out)]).reshape(-1, N, 2)
-    step_len = np.sqrt((np.diff(pos, axis=0) ** 2).sum(-1))
-    assert step_len.max() <= cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s + 1e-9
-
-
 def test_bad_config_or_model_fails_before_any_process_starts(tmp_path, small_config):
     bad_cfg = tmp_path / "bad.toml"
     bad_cfg.write_text(small_config.read_text().replace("comm_radius_m = 96.0", "comm_radius_m = -5.0"))
@@ -323,8 +240,9 @@ def test_bad_config_or_model_fails_before_any_process_starts(tmp_path, small_con
     cfg_path.write_text(dump_toml(load_config(small_config, {"robots.num_robots": 3})))
     domain = ros_env.free_domain_id()
     try:
-        r = subprocess.run([sys.executable, "-m", "robot_node.node", "--config", str(cfg_path), "--robot", "0",
-                            "--controller", "lpac", "--model", str(tmp_path / "none.pt")],
+        r = subprocess.run([sys.executable, "-m", "robot_node.node", "--config", str(cfg_path), "--ros-args",
+                            "-p", "robot_id:=0", "-p", "controller:=lpac", "-p",
+                            f"model_path:={tmp_path / 'none.pt'}"],
                            env=ros_env.ros_environment(domain), cwd=REPO, capture_output=True, text=True, timeout=120)
     finally:
         domain.release()

@@ -23,6 +23,8 @@ from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _
 from scripts import ros_env  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]     # real processes over DDS
+
 
 def _check_subscriptions(tr, positions, r_c, margin, steps):
     """Every robot, every step: neighbours = the exact in-range set, subscriptions = the peers within

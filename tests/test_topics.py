@@ -191,6 +191,7 @@ def test_note_without_a_domain():
 
 # ---------------------------------------------------------------- against a running swarm
 
+@pytest.mark.ros
 def test_inspect_a_running_swarm(tmp_path):
     """A 3-robot dcvt swarm in real time at 5 Hz: its λ, costs, world info and pose over topics.py."""
     shm_before = _shm()

@@ -29,7 +29,7 @@ def test_defaults_are_the_papers():
     ({"robots": {"num_robots": 2.5}}, "'robots.num_robots' must be int, got 2.5"),
     ({"robots": {"num_robots": True}}, "'robots.num_robots' must be int"),
     ({"comm": {"comm_radius_m": -1.0}}, "'comm.comm_radius_m' must be > 0.0, got -1.0"),
-    ({"dynamics": {"dt_s": float("nan")}}, "'dynamics.dt_s' must be float, got nan"),
+    ({"dynamics": {"dt_s": float("nan")}}, "'dynamics.dt_s' must be a finite float, got nan"),
     ({"dual": {"formulation": "fairish"}}, "'dual.formulation' must be one of"),
     ({"fields": {"sigma_min_m": 70.0}}, "'fields.sigma_min_m' (70.0) exceeds"),
     ({"sensing": {"local_map_px": 250}}, "'sensing.local_map_px' (250) must be a multiple"),

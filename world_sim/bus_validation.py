@@ -14,6 +14,7 @@ far ahead for the consumer's own state is :func:`check_step_window`.
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -86,6 +87,15 @@ def ns(robot: int) -> str:
     return f"robot_{robot}"
 
 
+def _of_this_run(check):
+    """A validator that first drops a message of another run (or any before the run id is known)."""
+    @functools.wraps(check)
+    def wrapped(msg, rules: BusRules, *args, **kwargs):
+        bad = _run(msg, rules)
+        return bad if bad is not None else check(msg, rules, *args, **kwargs)
+    return wrapped
+
+
 def _run(msg, rules: BusRules) -> Rejection | None:
     rid = int(getattr(msg, "run_id", 0))
     if rules.run_id == 0:
@@ -130,6 +140,12 @@ def step_of_stamp(stamp, dt_s: float) -> int | Rejection:
     if step < 0 or abs(step * dt_s - t) > 1e-6:
         return Rejection("off_grid_stamp", f"stamp {stamp.sec}.{stamp.nanosec:09d} s is not a multiple of dt = {dt_s} s")
     return step
+
+
+def _stamped_step(msg, rules: BusRules, what: str) -> int | Rejection:
+    """The episode step a standard message's header stamp names (simulation time step * dt)."""
+    step = step_of_stamp(msg.header.stamp, rules.dt_s)
+    return step if isinstance(step, Rejection) else _episode_step(step, rules, what)
 
 
 def check_step_window(step: int, base: int | None, what: str, future_steps: int = FUTURE_STEPS) -> Rejection | None:
@@ -185,9 +201,8 @@ class Tick:
     lockstep: bool
 
 
+@_of_this_run
 def check_tick(msg, rules: BusRules) -> Tick | Rejection:
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     if int(msg.num_steps) != rules.num_steps:
         return Rejection("config_mismatch", f"tick says num_steps={msg.num_steps}, the config {rules.num_steps}")
     step = _episode_step(msg.step, rules, "tick")
@@ -213,10 +228,7 @@ def check_pose(msg, rules: BusRules, stamped_by_sim: bool = True) -> Pose | Reje
         return p
     if not stamped_by_sim:
         return Pose(None, p)
-    step = step_of_stamp(msg.header.stamp, rules.dt_s)
-    if isinstance(step, Rejection):
-        return step
-    step = _episode_step(step, rules, "pose")
+    step = _stamped_step(msg, rules, "pose")
     return step if isinstance(step, Rejection) else Pose(step, p)
 
 
@@ -229,9 +241,8 @@ class ObservationIn:
     inside_world: np.ndarray    # (h, w) bool
 
 
+@_of_this_run
 def check_observation(msg, rules: BusRules, robot: int) -> ObservationIn | Rejection:
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     if msg.robot != ns(robot):
         return Rejection("spoofed_sender", f"observation for {msg.robot!r} on {ns(robot)}'s topic")
     step = _episode_step(msg.step, rules, "observation")
@@ -268,9 +279,8 @@ class Weights:
     lambdas: np.ndarray
 
 
+@_of_this_run
 def check_dual_weights(msg, rules: BusRules) -> Weights | Rejection:
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     if msg.formulation != rules.formulation:
         return Rejection("config_mismatch", f"weights for {msg.formulation!r}, this run is {rules.formulation!r}")
     k, vf = int(msg.update_index), int(msg.valid_from_step)
@@ -297,9 +307,8 @@ class Costs:
     live: tuple[int, ...]
 
 
+@_of_this_run
 def check_costs(msg, rules: BusRules) -> Costs | Rejection:
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     step = _episode_step(msg.step, rules, "costs")
     if isinstance(step, Rejection):
         return step
@@ -328,9 +337,8 @@ class BeaconIn:
     position: np.ndarray
 
 
+@_of_this_run
 def check_beacon(msg, rules: BusRules) -> BeaconIn | Rejection:
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     j = _robot(msg.robot_id, msg.sender, rules, "beacon")
     if isinstance(j, Rejection):
         return j
@@ -353,12 +361,11 @@ class PacketIn:
     features: np.ndarray      # float32
 
 
+@_of_this_run
 def check_gnn_packet(msg, rules: BusRules, peer: int, mode: int, widths: tuple[int, ...], hops: int,
                      delayed_width: int) -> PacketIn | Rejection:
     """A packet on /<peer>/gnn.  ``widths``: each layer's input width (exact mode); ``delayed_width``:
     the delayed mode's packet width."""
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     if msg.sender != ns(peer):
         return Rejection("spoofed_sender", f"packet on /{ns(peer)}/gnn names sender {msg.sender!r}")
     if int(msg.mode) != mode:
@@ -397,9 +404,8 @@ class Status:
 CONTROLLERS = ("lpac", "dcvt")
 
 
+@_of_this_run
 def check_status(msg, rules: BusRules) -> Status | Rejection:
-    if (bad := _run(msg, rules)) is not None:
-        return bad
     j = _robot(msg.robot_id, msg.robot, rules, "status")
     if isinstance(j, Rejection):
         return j
@@ -422,8 +428,5 @@ def check_command(msg, rules: BusRules, stamped: bool) -> Command | Rejection:
     v = np.array([lin.x, lin.y], np.float64)
     if not stamped:
         return Command(None, v)
-    step = step_of_stamp(msg.header.stamp, rules.dt_s)
-    if isinstance(step, Rejection):
-        return step
-    step = _episode_step(step, rules, "cmd_vel")
+    step = _stamped_step(msg, rules, "cmd_vel")
     return step if isinstance(step, Rejection) else Command(step, v)

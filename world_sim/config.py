@@ -72,8 +72,10 @@ class DynamicsConfig:
 
 @dataclass(frozen=True)
 class EpisodeConfig:
-    num_steps: int = _f(500, "paper, Fig. ablation caption: 500 time steps", lo=1)
-    seed: int = _f(0, "choice: environment seed", lo=0)
+    # hi: num_steps travels as uint32 (StepTick.num_steps); the seed as uint64 (WorldInfo.seed) and an
+    # int64 ROS parameter, and seeds numpy's default_rng
+    num_steps: int = _f(500, "paper, Fig. ablation caption: 500 time steps", lo=1, hi=2**32 - 1)
+    seed: int = _f(0, "choice: environment seed", lo=0, hi=2**63 - 1)
 
 
 @dataclass(frozen=True)
@@ -205,7 +207,8 @@ def _build_section(cls, data: Mapping[str, Any], prefix: str):
         value, path = data[name], f"{prefix}.{name}"
         expected = types[f.type] if isinstance(f.type, str) else f.type
         if not _type_ok(expected, value):
-            raise ConfigError(f"config key '{path}' must be {expected.__name__}, got {value!r}")
+            kind = "a finite float" if expected is float else expected.__name__
+            raise ConfigError(f"config key '{path}' must be {kind}, got {value!r}")
         meta = f.metadata
         if meta.get("choices") and value not in meta["choices"]:
             raise ConfigError(f"config key '{path}' must be one of {meta['choices']}, got {value!r}")
@@ -259,17 +262,27 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
 
 def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
     """Load a TOML config (defaults when ``path`` is None), then apply dotted-path overrides."""
-    data: dict = {}
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"config file '{path}' does not exist")
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file '{path}' is not valid TOML: {exc}") from exc
-    cfg = config_from_dict(data)
+    cfg = config_from_dict({} if path is None else read_toml(path))
     return cfg.replace(**overrides) if overrides else cfg
+
+
+def read_toml(path: str | Path) -> dict:
+    """The tables of a TOML file; a missing, unreadable, binary or non-UTF-8 file is a ConfigError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file '{path}' does not exist")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"config file '{path}' is unreadable: {exc.strerror}") from None
+    if b"\0" in raw:
+        raise ConfigError(f"config file '{path}' is binary, not a TOML text file")
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file '{path}' is not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file '{path}' is not valid TOML: {exc}") from None
 
 
 def dump_toml(cfg: Config) -> str:

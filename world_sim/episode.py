@@ -4,6 +4,8 @@ This is the reference loop that the ROS stack reproduces in lockstep mode:
   state 0: robots sense, the world scores J(0) and fixes J_ref = mean_m J_m(0);
   step t = 0 .. S-1: the controller acts under lambda(t); the world integrates; robots sense;
   the world scores J(t+1); the dual sees J(t+1) and, every T steps, updates lambda.
+Advance, sensing, scoring and J_ref are ``stepper.WorldStepper`` (world_sim's too), the lambda
+timing is ``dual_coordinator.coordinator.DualFeed`` (the coordinator node's too).
 """
 from __future__ import annotations
 
@@ -12,11 +14,12 @@ from typing import Callable
 
 import numpy as np
 
+from dual_coordinator.coordinator import DualFeed
 from dual_coordinator.dual import DualState, sample_thresholds
 from .config import Config
-from .geometry import cell_intervals, to_pixel_units
-from .sensing import ObservationMaps, position_to_pixel, sense
-from .world import SwarmView, World, comm_adjacency, initial_positions, integrate
+from .sensing import ObservationMaps
+from .stepper import WorldStepper
+from .world import SwarmView, World, comm_adjacency, initial_positions
 
 
 @dataclass
@@ -63,7 +66,7 @@ class Episode:
         cfg = self.cfg = self.setup.cfg
         self.world = self.setup.world
         m = self.world.fields.shape[0]
-        self.positions = self.setup.start_m.copy()
+        self.stepper = WorldStepper.from_setup(self.setup)       # scores state 0 and fixes J_ref
         needs = getattr(self.controller, "needs", {"robot_maps", "team_maps"})
         pad = cfg.sensing.local_map_px // 2
         n = len(self.positions)
@@ -71,52 +74,55 @@ class Episode:
             if "robot_maps" in needs else []
         self.team_maps = ObservationMaps(m, cfg.world.size_px, pad) if "team_maps" in needs else None
         self.dual = DualState(cfg, m, self.setup.thresholds, self.formulation)
-        self.step_index = 0
+        self.feed = DualFeed(self.dual)
+        self.cost_ref = self.stepper.cost_ref
         self._sensed_px = None          # pixel each robot last sensed from
         self._sense()
-        self._score()
-        self.cost_ref = float(self._raw_costs.mean())
-        self.records.append(StepRecord(0, self._raw_costs / self.cost_ref, self.dual.field_weights(),
+        self._raw_costs = self.stepper.raw_costs_0
+        self.records.append(StepRecord(0, self.stepper.normalised(self._raw_costs), self.dual.field_weights(),
                                        self.positions.copy()))
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.stepper.positions
+
+    @positions.setter
+    def positions(self, value: np.ndarray) -> None:      # benchmarks place the robots directly
+        self.stepper.positions = value
+
+    @property
+    def step_index(self) -> int:
+        return self.stepper.step
 
     def _sense(self):
         """Every robot senses and integrates (the maps the controller needs).  A robot still on the
         pixel it sensed last reads the same window of the same static fields, which its maps and
         the team's already hold: integrating it again changes nothing, so it is skipped."""
-        cfg = self.cfg
         if not self.robot_maps and self.team_maps is None:
             return
-        pixels = position_to_pixel(self.positions, cfg.world.resolution_m_per_px, cfg.world.size_px)
+        pixels = self.stepper.pixels()
         last = self._sensed_px
         fresh = np.ones(len(pixels), bool) if last is None else (pixels != last).any(axis=1)
         for i in np.flatnonzero(fresh):
-            obs = sense(self.world.fields, pixels[i], cfg.sensing.sensor_window_px)
+            obs = self.stepper.observe(pixels[i])
             if self.robot_maps:
                 self.robot_maps[i].integrate(obs)
             if self.team_maps is not None:
                 self.team_maps.integrate(obs)
         self._sensed_px = pixels
 
-    def _score(self):
-        res = self.cfg.world.resolution_m_per_px
-        self._intervals = cell_intervals(to_pixel_units(self.positions, res), self.cfg.world.size_px,
-                                         self.cfg.world.size_px)
-        self._raw_costs, self._masses, self._centroids = self.world.geometry.evaluate(self.positions,
-                                                                                     self._intervals)
-
     def view(self) -> SwarmView:
-        return SwarmView(self.positions, self.dual.field_weights(),
-                         comm_adjacency(self.positions, self.cfg.comm.comm_radius_m),
-                         self.robot_maps, self.team_maps, self._intervals, self._masses, self._centroids)
+        st = self.stepper
+        return SwarmView(st.positions, self.dual.field_weights(),
+                         comm_adjacency(st.positions, self.cfg.comm.comm_radius_m),
+                         self.robot_maps, self.team_maps, st.intervals, st.masses, st.centroids)
 
     def step(self) -> StepRecord:
-        velocity = self.controller(self.view(), self.cfg)
-        self.positions = integrate(self.positions, velocity, self.cfg)
-        self.step_index += 1
+        self.stepper.advance(self.controller(self.view(), self.cfg))
         self._sense()
-        self._score()
-        costs = self._raw_costs / self.cost_ref
-        self.dual.observe(self.step_index, costs)
+        self._raw_costs = self.stepper.score()
+        costs = self.stepper.normalised(self._raw_costs)
+        self.feed.offer(self.step_index, costs)
         rec = StepRecord(self.step_index, costs, self.dual.field_weights(), self.positions.copy())
         self.records.append(rec)
         return rec

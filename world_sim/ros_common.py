@@ -49,6 +49,17 @@ def qos(depth: int = 10, latched: bool = False) -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+# Every reader of ours keeps at least this many samples.  On a keyless topic a forger's writer shares
+# the reader's keep-last history with the genuine one: a shallow reader (depth 1 for latched state)
+# lets one forged sample, arriving before the genuine one is taken, evict it.
+INPUT_DEPTH = 64
+
+
+def input_qos(depth: int = 1) -> QoSProfile:
+    """A reader of one of our latched topics: reliable, transient-local, depth >= INPUT_DEPTH."""
+    return qos(max(depth, INPUT_DEPTH), latched=True)
+
+
 def sensor_qos(depth: int = 5) -> QoSProfile:
     """Best effort, volatile: matches both reliable and best-effort publishers (real robots' drivers)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,

@@ -1,0 +1,299 @@
+"""The launch spec: one dataclass for the CLI, the tests and the benchmarks.
+
+``LaunchSpec.from_argv`` parses the launcher's command line, ``LaunchSpec.argv`` gives it back (tests
+and benchmarks build a spec and run ``spec.command()``), and ``resolve`` checks every option and file
+(config, model, output folder) and builds each process's argv and params once, before anything is
+touched.  The flags are thin overrides of config keys (``OVERRIDES``); a flag left out keeps the
+config file's value, and round / packet / dual-wait timeouts default to a quarter of the step timeout
+(a robot gives up on a silent peer well before world_sim gives up on the robot).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import secrets
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from world_sim.config import Config, ConfigError, config_from_dict, dump_toml, flatten, read_toml
+
+REPO = Path(__file__).resolve().parents[2]
+NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordinator.node",
+                "robot": "robot_node.node", "standin": "world_sim.standin_node", "recorder": "world_sim.recorder_node"}
+# What an earlier run leaves in its folder: removed by --overwrite (other files are left alone).
+RUN_FILES = ("episode.csv", "episode.json", "episode_exact.jsonl", "episode.png", "config.toml", "pids.json",
+             "dual_state.json", "*_summary.json", "robot_*.trace.jsonl")
+RUN_DIRS = ("logs", "params")
+
+
+class LaunchError(RuntimeError):
+    """The stack could not start or did not finish; one line naming the option, file, process or step."""
+
+
+# (field, flag, argparse kwargs); the group names a help section.
+_OPTIONS = [
+    ("robots", "--robots", dict(type=int, required=True, help="number of robot processes N")),
+    ("steps", "--steps", dict(type=int, required=True, help="episode length S")),
+    ("controller", "--controller", dict(required=True, choices=("lpac", "dcvt"))),
+    ("formulation", "--formulation", dict(required=True, choices=("fair", "constrained"))),
+    ("out", "--out", dict(required=True, help="run folder (must be empty or new; see --overwrite)")),
+    ("overwrite", "--overwrite", dict(action="store_true", help="remove an earlier run's files from --out first")),
+    ("config", "--config", dict(default=None, help="TOML config (defaults: the paper's)")),
+    ("seed", "--seed", dict(type=int, default=None, help="environment seed (default: the config's)")),
+    ("model", "--model", dict(default=None, help="LPAC checkpoint (default: robot_node/models/lpac_cpu.pt)")),
+    ("spawn", "--spawn", dict(default="fork", choices=("fork", "exec"),
+                              help="fork: nodes forked from one pre-imported server; exec: python -m per node")),
+    ("realtime", "--realtime", dict(action="store_true", help="world_sim steps at a fixed rate (not lockstep)")),
+    ("rate_hz", "--rate-hz", dict(type=float, default=None, help="real-time rate")),
+    ("max_rate_hz", "--max-rate-hz", dict(type=float, default=None, help="lockstep: step no faster than this")),
+    ("cmd_vel_type", "--cmd-vel-type", dict(default=None, choices=("twist_stamped", "twist"))),
+    ("step_timeout_s", "--step-timeout-s", dict(type=float, default=None, help="a robot silent this long is dead")),
+    ("start_timeout_s", "--start-timeout-s", dict(type=float, default=None, help="give up without step 0 by then")),
+    ("trace_inputs", "--trace-inputs", dict(action="store_true", help="robots log their LPAC inputs (tests)")),
+    ("no_progress", "--no-progress", dict(action="store_true")),
+    ("gnn", "--gnn", dict(default=None, choices=("exact", "delayed"), help="exact: L x K rounds per step; "
+                          "delayed: one packet of last step's hop values per step")),
+    ("packet_timeout_s", "--packet-timeout-s", dict(type=float, default=None,
+                                                    help="a GNN round waits this long for a packet")),
+    ("gnn_loss", "--gnn-loss", dict(type=float, default=None, help="injected GNN packet loss (0..1)")),
+    ("loss_seed", "--loss-seed", dict(type=int, default=None)),
+    ("respawn", "--respawn", dict(action="store_true", help="restart a robot or the dual coordinator that dies")),
+    ("respawn_max", "--respawn-max", dict(type=int, default=3)),
+    ("dual_wait_s", "--dual-wait-s", dict(type=float, default=None,
+                                          help="lockstep robots wait this long for a due dual update")),
+    ("external", "--external", dict(default="", help="comma-separated robots driven by their own driver")),
+    ("no_standin", "--no-standin", dict(action="store_true", help="no stand-in drivers for --external robots")),
+    ("external_timeout_s", "--external-timeout-s", dict(type=float, default=None)),
+    ("standin_latency_s", "--standin-latency-s", dict(type=float, default=0.05)),
+    ("standin_noise_m", "--standin-noise-m", dict(type=float, default=0.0)),
+    ("standin_cmd_timeout_s", "--standin-cmd-timeout-s", dict(type=float, default=1.0)),
+]
+FLAGS = {name: flag for name, flag, _ in _OPTIONS}
+# spec field -> config key it overrides (None: the flag is not given)
+OVERRIDES = {"robots": "robots.num_robots", "steps": "episode.num_steps", "formulation": "dual.formulation",
+             "seed": "episode.seed", "rate_hz": "runtime.rate_hz", "max_rate_hz": "runtime.max_rate_hz",
+             "cmd_vel_type": "runtime.cmd_vel_type", "step_timeout_s": "runtime.step_timeout_s",
+             "start_timeout_s": "runtime.start_timeout_s", "gnn": "runtime.gnn_mode",
+             "packet_timeout_s": "runtime.packet_timeout_s", "gnn_loss": "runtime.gnn_loss",
+             "loss_seed": "runtime.loss_seed", "dual_wait_s": "runtime.dual_wait_s",
+             "external_timeout_s": "runtime.external_timeout_s"}
+QUARTER_OF_STEP_TIMEOUT = ("round_timeout_s", "packet_timeout_s", "dual_wait_s")
+
+
+@dataclass(frozen=True)
+class LaunchSpec:
+    robots: int
+    steps: int
+    controller: str
+    formulation: str
+    out: str
+    overwrite: bool = False
+    config: str | None = None
+    seed: int | None = None
+    model: str | None = None
+    spawn: str = "fork"
+    realtime: bool = False
+    rate_hz: float | None = None
+    max_rate_hz: float | None = None
+    cmd_vel_type: str | None = None
+    step_timeout_s: float | None = None
+    start_timeout_s: float | None = None
+    trace_inputs: bool = False
+    no_progress: bool = False
+    gnn: str | None = None
+    packet_timeout_s: float | None = None
+    gnn_loss: float | None = None
+    loss_seed: int | None = None
+    respawn: bool = False
+    respawn_max: int = 3
+    dual_wait_s: float | None = None
+    external: str = ""
+    no_standin: bool = False
+    external_timeout_s: float | None = None
+    standin_latency_s: float = 0.05
+    standin_noise_m: float = 0.0
+    standin_cmd_timeout_s: float = 1.0
+
+    @staticmethod
+    def parser(description: str = "") -> argparse.ArgumentParser:
+        ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+        for name, flag, kwargs in _OPTIONS:
+            ap.add_argument(flag, dest=name, **kwargs)
+        return ap
+
+    @classmethod
+    def from_argv(cls, argv: list[str] | None, description: str = "") -> "LaunchSpec":
+        return cls(**vars(cls.parser(description).parse_args(argv)))
+
+    def argv(self) -> list[str]:
+        """The launcher command line that gives this spec (defaults left out)."""
+        out = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value == f.default and f.default is not dataclasses.MISSING:
+                continue
+            out += [FLAGS[f.name]] if value is True else [FLAGS[f.name], str(value)]
+        return out
+
+    def command(self) -> list[str]:
+        return [sys.executable, str(REPO / "scripts" / "launch_swarm.py")] + self.argv()
+
+    def replace(self, **changes) -> "LaunchSpec":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Process:
+    name: str                  # robot_3, world_sim, ...
+    kind: str                  # key of NODE_MODULES
+    index: int | None
+    argv: list[str]            # after `python -m <module>` (or main(argv) in the fork server)
+    params: dict               # the params file's content ({} for the stand-in: it keeps its flags)
+
+    @property
+    def module(self) -> str:
+        return NODE_MODULES[self.kind]
+
+
+@dataclass(frozen=True)
+class Resolved:
+    spec: LaunchSpec
+    cfg: Config                # with runtime.run_id
+    out: Path
+    model: Path | None
+    processes: list[Process]
+
+    @property
+    def run_id(self) -> int:
+        return self.cfg.runtime.run_id
+
+
+def _fail(flag: str, what: str):
+    raise LaunchError(f"{flag}: {what}")
+
+
+def _config(spec: LaunchSpec, run_id: int) -> Config:
+    data = {}
+    if spec.config is not None:
+        try:
+            data = read_toml(spec.config)
+        except ConfigError as exc:
+            raise LaunchError(f"--config: {exc}") from None
+    try:
+        base = config_from_dict(data)
+    except ConfigError as exc:
+        raise LaunchError(f"--config {spec.config}: {exc}") from None
+    try:
+        external = tuple(sorted({int(x) for x in spec.external.split(",") if x.strip()}))
+    except ValueError:
+        _fail("--external", f"comma-separated robot indices, got {spec.external!r}")
+    # config key -> (value, the flag that set it)
+    flags = {OVERRIDES[k]: (getattr(spec, k), FLAGS[k]) for k in OVERRIDES if getattr(spec, k) is not None}
+    flags |= {"runtime.external_robots": (external, "--external"),
+              "runtime.lockstep": (not spec.realtime, "--realtime"), "runtime.run_id": (run_id, "run id")}
+    in_file = data.get("runtime", {}) if isinstance(data.get("runtime"), dict) else {}
+    step_timeout_s = flags.get("runtime.step_timeout_s", (base.runtime.step_timeout_s,))[0]
+    for key in QUARTER_OF_STEP_TIMEOUT:
+        if f"runtime.{key}" not in flags and key not in in_file:
+            flags[f"runtime.{key}"] = (step_timeout_s / 4, "--step-timeout-s")
+    cfg = base
+    for key, (value, flag) in flags.items():       # one key at a time: the error names its flag
+        try:
+            cfg = cfg.replace(**{key: value})
+        except ConfigError as exc:
+            raise LaunchError(f"{flag}: {exc}") from None
+    return cfg
+
+
+def _check_launcher_options(spec: LaunchSpec) -> None:
+    if spec.max_rate_hz is not None and spec.realtime:
+        raise LaunchError("--max-rate-hz caps lockstep stepping; with --realtime the rate is --rate-hz")
+    if spec.respawn_max < 0:
+        _fail("--respawn-max", f"must be >= 0, got {spec.respawn_max}")
+    for name, lo_open in (("standin_latency_s", False), ("standin_noise_m", False), ("standin_cmd_timeout_s", True)):
+        v = getattr(spec, name)
+        if not math.isfinite(v) or v < 0 or (lo_open and v == 0):
+            _fail(FLAGS[name], f"must be a finite number {'>' if lo_open else '>='} 0, got {v}")
+
+
+def _check_model(spec: LaunchSpec, cfg: Config) -> Path | None:
+    """Load the checkpoint once here (a clear error), not in N robot processes."""
+    if spec.controller != "lpac":
+        return None
+    from robot_node.lpac import CheckpointError, LpacPolicy
+    from robot_node.registry import DEFAULT_MODEL
+    model = Path(spec.model) if spec.model else DEFAULT_MODEL
+    try:
+        LpacPolicy.load(model, cfg)
+    except CheckpointError as exc:
+        raise LaunchError(f"--model: {exc}") from None
+    return model.resolve()
+
+
+def _check_out(spec: LaunchSpec) -> Path:
+    """--out must be a folder we can write, new or empty unless --overwrite."""
+    out = Path(spec.out).absolute()
+    if out.exists() and not out.is_dir():
+        _fail("--out", f"'{out}' is a file, not a folder")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        _fail("--out", f"'{out}' lies under '{parent}', which is a file")
+    try:          # a real write: access() says yes to root even on a read-only file system
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        _fail("--out", f"'{parent}' is not writable: cannot create a file there ({exc.strerror})")
+    if out.is_dir() and any(out.iterdir()) and not spec.overwrite:
+        _fail("--out", f"'{out}' holds files (an earlier run?); give --overwrite to replace that run")
+    return out
+
+
+def resolve(spec: LaunchSpec, launcher_pid: int | None = None) -> Resolved:
+    """Check everything and build every process's argv and params; touches nothing (raises LaunchError)."""
+    _check_launcher_options(spec)
+    cfg = _config(spec, secrets.randbits(63) | 1)
+    model = _check_model(spec, cfg)
+    out = _check_out(spec)
+    flat = {k: v for k, v in flatten(cfg).items() if v != []}   # an empty list has no type in a params file
+    cfg_path = str(out / "config.toml")
+
+    def node(name, kind, index=None, **options) -> Process:
+        params = flat | options
+        return Process(name, kind, index, ["--config", cfg_path, "--ros-args", "--params-file",
+                                           str(out / "params" / f"{name}.yaml")], params)
+
+    procs = [node("world_sim", "world_sim", run_dir=str(out)),
+             node("dual_coordinator", "dual_coordinator", state_file=str(out / "dual_state.json"))]
+    procs += [node(f"robot_{i}", "robot", i, robot_id=i, controller=spec.controller,
+                   model_path=str(model or ""), run_dir=str(out), trace_inputs=spec.trace_inputs)
+              for i in range(spec.robots)]
+    if not spec.no_standin:
+        rt = cfg.runtime
+        procs += [Process(f"standin_{i}", "standin", i, [
+            "--config", cfg_path, "--robot", str(i), "--latency-s", str(spec.standin_latency_s), "--pose-noise-m",
+            str(spec.standin_noise_m), "--cmd-timeout-s", str(spec.standin_cmd_timeout_s), "--cmd-vel-type",
+            rt.cmd_vel_type, "--seed", str(i)], {}) for i in rt.external_robots]
+    procs.append(node("recorder", "recorder", run_dir=str(out),
+                      launcher_pid=os.getpid() if launcher_pid is None else launcher_pid))
+    return Resolved(spec, cfg, out, model, procs)
+
+
+def prepare_out(r: Resolved) -> None:
+    """Remove an earlier run's files (--overwrite was checked), write config.toml and the params files."""
+    from world_sim.ros_common import params_file_text
+    for pattern in RUN_FILES:
+        for f in r.out.glob(pattern):
+            f.unlink()
+    for d in RUN_DIRS:
+        shutil.rmtree(r.out / d, ignore_errors=True)
+        (r.out / d).mkdir(parents=True)
+    (r.out / "config.toml").write_text(dump_toml(r.cfg))
+    for p in r.processes:
+        if p.params:
+            (r.out / "params" / f"{p.name}.yaml").write_text(params_file_text(p.name, p.params))

@@ -1,0 +1,308 @@
+"""Under the default DDS profile a node process receives on 127.0.0.1 only, and still talks.
+
+The one exception, measured and documented: under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (a project
+rule) rmw_fastrtps adds a UDPv4 transport of its own with no whitelist, whose send-only sockets bind
+0.0.0.0 and the interface address on ephemeral ports.  No RTPS port is bound outside loopback.
+
+docs/ros_stack.md, "Loopback only: what binds where", has the measurement and its reasons.  The
+sockets of a process are read from /proc: the inodes of its /proc/<pid>/fd/* socket links, joined
+with /proc/<pid>/net/{udp,udp6,tcp,tcp6} (no `ss` needed).
+
+Also a measuring tool (prints the environment and every bound socket of one fresh node):
+
+    .venv/bin/python tests/test_loopback_sockets.py [KEY=VALUE ...]   # e.g. ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+
+and an opt-in check that discovery completes past the rmw's 32-participant range (36 processes):
+
+    COVERAGE_LOOPBACK_PARTICIPANTS=36 .venv/bin/python -m pytest -q tests/test_loopback_sockets.py -k many
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # `scripts` is a top-level package of the repo
+    sys.path.insert(0, str(REPO))
+
+from scripts import ros_env  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+LOOPBACK = {"127.0.0.1", "::ffff:127.0.0.1"}
+INET_TABLES = ("udp", "udp6", "tcp", "tcp6")
+TOPIC = "/loopback_check"
+WAIT_S = 60.0  # deadline for discovery/data; a deadline, not an asserted duration
+
+# A bare node with one publisher and one subscription on argv[1] (std_msgs/String).
+#   talk: publishes its name every 0.2 s, prints "got <name>" once per other sender;
+#   count N: prints "peers <k>" once N publishers (itself included) are in the graph.
+# Prints "ready" after creating its endpoints; SIGTERM ends it cleanly (DDS torn down, SHM removed).
+PEER = r"""
+import os, signal, sys, time
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
+topic, mode = sys.argv[1], sys.argv[2]
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+name = "peer_%d" % os.getpid()
+node = rclpy.create_node(name)
+pub = node.create_publisher(String, topic, 10)
+seen = set()
+def on_msg(m):
+    if m.data != name and m.data not in seen:
+        seen.add(m.data)
+        print("got " + m.data, flush=True)
+node.create_subscription(String, topic, on_msg, 10)
+print("ready " + name, flush=True)
+want = int(sys.argv[3]) if mode == "count" else 0
+done = False
+last = 0.0
+while not stop:
+    rclpy.spin_once(node, timeout_sec=0.1)
+    now = time.monotonic()
+    if now - last >= 0.2:
+        last = now
+        if mode == "talk":
+            pub.publish(String(data=name))
+        elif not done:
+            k = len(node.get_publishers_info_by_topic(topic))
+            if k >= want:
+                done = True
+                print("peers %d" % (k - 1), flush=True)
+node.destroy_node()
+rclpy.shutdown()
+sys.stdout.flush()
+os._exit(0)  # skip Fast DDS's static destructors (they can hang; see docs/ros_stack.md)
+"""
+
+
+# ----------------------------------------------------------------------------- /proc readers
+
+def _hex_to_addr(field: str, v6: bool) -> tuple[str, int]:
+    ip, port = field.split(":")
+    raw = bytes.fromhex(ip)
+    if v6:  # four host-order 32-bit words
+        raw = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+        return socket.inet_ntop(socket.AF_INET6, raw), int(port, 16)
+    return socket.inet_ntop(socket.AF_INET, raw[::-1]), int(port, 16)
+
+
+def socket_inodes(pid: int) -> set[int]:
+    """Inodes of the sockets open in process `pid` (its /proc/<pid>/fd/* links)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:  # closed meanwhile
+            continue
+        if link.startswith("socket:["):
+            inodes.add(int(link[8:-1]))
+    return inodes
+
+
+def bound_inet_sockets(pid: int) -> tuple[list[tuple[str, str, int, str]], int]:
+    """([(table, local address, local port, remote), ...], number of socket fds) of process `pid`.
+
+    Sockets in none of the inet tables are AF_UNIX/AF_NETLINK or unbound AF_INET sockets (Fast DDS's
+    IPFinder keeps three for interface ioctls); an unbound socket has no address and receives nothing.
+    """
+    inodes = socket_inodes(pid)
+    found = []
+    for table in INET_TABLES:
+        with open(f"/proc/{pid}/net/{table}") as f:
+            next(f)
+            for line in f:
+                c = line.split()
+                if int(c[9]) in inodes:
+                    addr, port = _hex_to_addr(c[1], table.endswith("6"))
+                    raddr, rport = _hex_to_addr(c[2], table.endswith("6"))
+                    found.append((table, addr, port, f"{raddr}:{rport}"))
+    return sorted(found), len(inodes)
+
+
+def mapped_shm_files(pid: int) -> set[str]:
+    """Fast DDS shared-memory files mapped by process `pid`."""
+    out = set()
+    with open(f"/proc/{pid}/maps") as f:
+        for line in f:
+            fields = line.split(None, 5)  # address perms offset dev inode [path]
+            path = fields[5].strip() if len(fields) == 6 else ""
+            base = os.path.basename(path)
+            if path.startswith("/dev/shm/") and (base.startswith("fastrtps_") or base.startswith("sem.fastrtps_")):
+                out.add(path)
+    return out
+
+
+def _ephemeral_ports() -> range:
+    lo, hi = (int(x) for x in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    return range(lo, hi + 1)
+
+
+def rtps_port(port: int) -> bool:
+    """A well-known RTPS port of a ROS domain (7400 + 250 d + offsets 0..249, d = 0..101: ROS 2's
+    domain range on Linux, below the kernel's ephemeral ports)."""
+    return 7400 <= port < 7400 + 250 * 102
+
+
+def off_loopback(sockets) -> list:
+    """Sockets bound outside 127.0.0.1, but the rmw transport's send-only ones: UDP, ephemeral port,
+    no RTPS port, not connected."""
+    eph = _ephemeral_ports()
+    return [s for s in sockets if s[1] not in LOOPBACK
+            and not (s[0].startswith("udp") and s[2] in eph and not rtps_port(s[2]) and s[3].endswith(":0"))]
+
+
+# ----------------------------------------------------------------------------- processes
+
+class Peer:
+    """One PEER child; its stdout lines are collected by a thread."""
+
+    def __init__(self, env: dict, *args: str):
+        self.proc = subprocess.Popen([sys.executable, "-c", PEER, TOPIC, *args], env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.err: list[str] = []
+        threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True).start()
+        threading.Thread(target=self._read, args=(self.proc.stderr, self.err), daemon=True).start()
+
+    @staticmethod
+    def _read(stream, sink):
+        for line in stream:
+            sink.append(line.rstrip("\n"))
+
+    def has(self, prefix: str) -> bool:
+        return any(x.startswith(prefix) for x in list(self.lines))
+
+    def first(self, prefix: str) -> str | None:
+        return next((x for x in list(self.lines) if x.startswith(prefix)), None)
+
+
+def stop_all(peers: list[Peer], timeout_s: float = 10.0) -> list[int]:
+    """SIGTERM every peer by PID, wait up to timeout_s, SIGKILL the rest. Returns the killed PIDs."""
+    for p in peers:
+        if p.proc.poll() is None:
+            p.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    killed = []
+    for p in peers:
+        try:
+            p.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.proc.kill()
+            p.proc.wait(timeout=10)
+            killed.append(p.proc.pid)
+    return killed
+
+
+def wait_for(cond, timeout_s: float, peers: list[Peer]) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        if any(p.proc.poll() is not None for p in peers):
+            return cond()
+        time.sleep(0.1)
+    return cond()
+
+
+# ----------------------------------------------------------------------------- tests
+
+def test_node_receives_only_on_loopback_and_talks():
+    pytest.importorskip("rclpy")
+    with ros_env.free_domain_id() as domain:
+        env = ros_env.ros_environment(domain)
+        peers = [Peer(env, "talk"), Peer(env, "talk")]
+        socks, shm, killed = {}, set(), []
+        try:
+            talked = wait_for(lambda: all(p.has("got ") for p in peers), WAIT_S, peers)
+            for p in peers:
+                if p.proc.poll() is None:
+                    socks[p.proc.pid] = bound_inet_sockets(p.proc.pid)
+                    shm |= mapped_shm_files(p.proc.pid)
+        finally:
+            killed = stop_all(peers)
+            if killed:  # SIGKILLed: its shared memory is orphaned
+                ros_env.shm_clean(os.path.dirname(sys.executable))
+    diag = "\n".join(f"pid {p.proc.pid} rc={p.proc.returncode} out={p.lines[-5:]} err={p.err[-10:]}"
+                     for p in peers)
+    assert talked, "the two processes did not exchange messages within %.0f s:\n%s" % (WAIT_S, diag)
+    assert len(socks) == 2, diag
+    meta_ports = range(7410 + 250 * domain, 7410 + 250 * (domain + 1))  # this domain's unicast ports
+    for pid, (bound, n_fds) in socks.items():
+        listing = "\n".join("  %s %s:%d -> %s" % s for s in bound)
+        assert any(s[2] in meta_ports for s in bound), f"pid {pid}: no RTPS socket found in /proc:\n{listing}"
+        assert not off_loopback(bound), f"pid {pid} binds a receiving socket outside 127.0.0.1:\n{listing}"
+        assert not [s for s in bound if s[1] not in LOOPBACK and rtps_port(s[2])], listing
+    assert not killed and all(p.proc.returncode == 0 for p in peers), diag
+    left = sorted(f for f in shm if os.path.exists(f))
+    assert not left, f"Fast DDS shared-memory files left behind: {left}"
+
+
+def test_many_participants_discover_each_other():
+    """Opt-in (COVERAGE_LOOPBACK_PARTICIPANTS=N, e.g. 36): N processes in one domain all see N-1 peers."""
+    n = int(os.environ.get("COVERAGE_LOOPBACK_PARTICIPANTS", "0") or 0)
+    if n < 2:
+        pytest.skip("set COVERAGE_LOOPBACK_PARTICIPANTS=36 to run (starts that many processes)")
+    pytest.importorskip("rclpy")
+    with ros_env.free_domain_id() as domain:
+        env = ros_env.ros_environment(domain)
+        t0 = time.monotonic()
+        peers = [Peer(env, "count", str(n)) for _ in range(n)]
+        try:
+            ready = wait_for(lambda: all(p.has("ready") for p in peers), 300.0, peers)
+            t_ready = time.monotonic()
+            seen = wait_for(lambda: all(p.has("peers ") for p in peers), WAIT_S, peers)
+            t_seen = time.monotonic()
+            off = [(p.proc.pid, s) for p in peers if p.proc.poll() is None
+                   for s in off_loopback(bound_inet_sockets(p.proc.pid)[0])]
+        finally:
+            killed = stop_all(peers)
+            if killed:
+                ros_env.shm_clean(os.path.dirname(sys.executable))
+    counts = sorted(int(p.first("peers ").split()[1]) for p in peers if p.has("peers "))
+    print(f"\n{n} participants in domain {domain}: all ready after {t_ready - t0:.1f} s, "
+          f"{len(counts)}/{n} saw {n - 1} peers {t_seen - t_ready:.1f} s later; killed={killed}")
+    assert ready and seen, f"{len(counts)}/{n} processes saw all peers; counts={counts}"
+    assert counts == [n - 1] * n and not off and not killed, (counts, off, killed)
+
+
+# ----------------------------------------------------------------------------- measuring tool
+
+def main(argv: list[str]) -> int:
+    with ros_env.free_domain_id() as domain:
+        env = ros_env.ros_environment(domain)
+        for a in argv:  # KEY=VALUE overrides, KEY= removes
+            k, v = a.split("=", 1)
+            env.pop(k, None) if v == "" else env.__setitem__(k, v)
+        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+            print(f"{k}={env.get(k, '')}")
+        peer = Peer(env, "talk")
+        try:
+            wait_for(lambda: peer.has("ready"), WAIT_S, [peer])
+            time.sleep(2.0)
+            if peer.proc.poll() is not None:
+                print(f"the node exited with {peer.proc.returncode}:", *peer.lines[-10:], *peer.err[-20:], sep="\n")
+                return 2
+            bound, n_fds = bound_inet_sockets(peer.proc.pid)
+            print(f"pid {peer.proc.pid}: {n_fds} socket fds, {len(bound)} bound inet sockets")
+            for s in bound:
+                print("  %-4s %s:%d  (peer %s)%s" % (*s, "" if s[1] in LOOPBACK else "   <-- off loopback"))
+        finally:
+            if stop_all([peer]):
+                ros_env.shm_clean(os.path.dirname(sys.executable))
+    return 1 if off_loopback(bound) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
