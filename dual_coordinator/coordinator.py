@@ -96,15 +96,11 @@ class DualCore:
                                        f"(further ones counted, not logged)"))
 
     def on_info(self, msg) -> list[Update]:
-        info = check_world_info(msg, self.rules)
+        info = check_world_info(msg, self.rules, self.info)
         if isinstance(info, Rejection):
             self._reject("world_info", info)
             return []
-        if self.info is not None:
-            if (info.seed, info.cost_ref_m2, _tuple(info.thresholds)) != \
-                    (self.info.seed, self.info.cost_ref_m2, _tuple(self.info.thresholds)):
-                self._reject("world_info", Rejection("info_changed", f"WorldInfo of run {info.run_id} "
-                                                     f"disagrees with the one this coordinator bound"))
+        if self.info is not None:           # the same WorldInfo again (latched re-delivery)
             return []
         try:
             dual = DualState(self.cfg, info.num_fields, info.thresholds, self.cfg.dual.formulation)
@@ -163,10 +159,6 @@ class DualCore:
                 "last_step": None if self.feed is None else self.feed.last_step,
                 "last_update": None if u is None else {"index": u.index, "valid_from_step": u.valid_from_step,
                                                        "lambda": u.lam.tolist()}}
-
-
-def _tuple(a):
-    return None if a is None else tuple(np.asarray(a).tolist())
 
 
 def parse_state(text: str) -> dict:

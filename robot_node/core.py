@@ -253,7 +253,7 @@ class RobotCore:
 
     # -- inputs -------------------------------------------------------------------------------------
     def on_world_info(self, msg, now: float) -> list:
-        info = self._checked("world_sim", bv.check_world_info(msg, self.rules))
+        info = self._checked("world_sim", bv.check_world_info(msg, self.rules, self.info))
         if info is None:
             return self._done()
         if self.info is None:
@@ -265,11 +265,6 @@ class RobotCore:
             for handler, args in held:       # checked now, against the bound run id
                 fx += handler(self, *args)
             return fx + self._done()
-        elif (info.seed, info.cost_ref_m2) != (self.info.seed, self.info.cost_ref_m2) or \
-                not np.array_equal(info.thresholds if info.thresholds is not None else [],
-                                   self.info.thresholds if self.info.thresholds is not None else []):
-            self._reject("world_sim", bv.Rejection("info_changed", f"WorldInfo seed {info.seed}, cost_ref "
-                                                   f"{info.cost_ref_m2} differs from the bound one"))
         return self._done()
 
     @_until_bound

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.stack_helpers import N, REPO, _check_hygiene, _launch, _reap, _shm, _traces
+from tests.stack_helpers import N, REPO, _check_hygiene, _launch, _leaked_shm, _reap, _shm, _traces
 from scripts import ros_env
 from world_sim.config import load_config
 
@@ -239,6 +239,7 @@ def test_bad_config_or_model_fails_before_any_process_starts(tmp_path, small_con
     from world_sim.config import dump_toml
     cfg_path.write_text(dump_toml(load_config(small_config, {"robots.num_robots": 3})))
     domain = ros_env.free_domain_id()
+    shm_before = _shm()
     try:
         r = subprocess.run([sys.executable, "-m", "robot_node.node", "--config", str(cfg_path), "--ros-args",
                             "-p", "robot_id:=0", "-p", "controller:=lpac", "-p",
@@ -247,6 +248,8 @@ def test_bad_config_or_model_fails_before_any_process_starts(tmp_path, small_con
     finally:
         domain.release()
     assert r.returncode == 1 and "none.pt' does not exist" in r.stdout + r.stderr, r.stdout + r.stderr
+    # its constructor failed after its DDS participant existed: the participant is destroyed all the same
+    assert _leaked_shm(shm_before) == set(), "a node that failed to start left Fast DDS shared memory"
 
 
 def test_external_robot_is_read_sensed_scored_and_dropped_when_its_driver_stops(tmp_path, small_config):

@@ -166,8 +166,24 @@ class Info:
     num_fields: int
 
 
-def check_world_info(msg, rules: BusRules) -> Info | Rejection:
-    """WorldInfo: must describe this config's world; a bound run id must match (binds when 0)."""
+def _same_world(a: Info, b: Info) -> bool:
+    th_a = () if a.thresholds is None else tuple(a.thresholds.tolist())
+    th_b = () if b.thresholds is None else tuple(b.thresholds.tolist())
+    return (a.run_id, a.seed, a.cost_ref_m2, a.num_robots, a.num_fields, th_a) == \
+        (b.run_id, b.seed, b.cost_ref_m2, b.num_robots, b.num_fields, th_b)
+
+
+def check_world_info(msg, rules: BusRules, bound: Info | None = None) -> Info | Rejection:
+    """WorldInfo: must describe this config's world; a bound run id must match (binds when 0); with
+    ``bound`` (the WorldInfo a node already took), one that disagrees with it is ``info_changed``."""
+    got = _check_world_info(msg, rules)
+    if bound is not None and not isinstance(got, Rejection) and not _same_world(got, bound):
+        return Rejection("info_changed", f"WorldInfo of run {got.run_id} (seed {got.seed}, J_ref "
+                         f"{got.cost_ref_m2}) disagrees with the one this node took")
+    return got
+
+
+def _check_world_info(msg, rules: BusRules) -> Info | Rejection:
     rid = int(msg.run_id)
     if rid == 0:
         return Rejection("no_run_id", "WorldInfo without a run id")

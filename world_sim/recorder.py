@@ -80,11 +80,9 @@ class RecorderCore:
         return r if self.rejections.add(source, r) else None
 
     def on_info(self, msg) -> Rejection | None:
-        got = check_world_info(msg, self.rules)
+        got = check_world_info(msg, self.rules, self.info)
         if isinstance(got, Rejection):
             return self._reject("world_info", got)
-        if self.info is not None and not _same_info(got, self.info):
-            return self._reject("world_info", Rejection("info_changed", "a WorldInfo disagrees with the first"))
         if self.info is None:
             self.info = got
         return None
@@ -153,10 +151,3 @@ class RecorderCore:
         return {"run_id": self.rules.run_id, "rows_written": self.next_step, "last_step": self.next_step - 1,
                 "bad_input": self.rejections.as_dict(), "rejected": self.rejections.total(),
                 "foreign_publishers": [self.foreign[k] for k in sorted(self.foreign)]}
-
-
-def _same_info(a, b) -> bool:
-    th_a, th_b = a.thresholds, b.thresholds
-    return (a.run_id, a.seed, a.cost_ref_m2, a.num_robots, a.num_fields) == \
-        (b.run_id, b.seed, b.cost_ref_m2, b.num_robots, b.num_fields) and \
-        ((th_a is None and th_b is None) or (th_a is not None and th_b is not None and np.array_equal(th_a, th_b)))

@@ -108,6 +108,7 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
     set_parent_death_signal()
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
+    half_built = False
     code = 0
     try:
         node = make_node()
@@ -132,9 +133,11 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
                 name = (node.get_namespace().strip("/") + "_" if node.get_namespace() != "/" else "") + node.get_name()
                 prof.dump_stats(os.path.join(prof_dir, f"{name}.prof"))
         code = int(getattr(node, "exit_code", 0))
-    except Exception:       # a node error ends the process with a traceback in its log
+    except Exception as exc:       # a node error ends the process with a traceback in its log
         traceback.print_exc()
         code = 1
+        if node is None:        # the constructor failed (a bad parameter or model) after its participant existed
+            node, half_built = _node_under_construction(exc), True
     finally:
         if stop:
             print(f"[{time.strftime('%H:%M:%S')}] stopping on {stop.reason}", flush=True)
@@ -145,7 +148,7 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
         print(f"[{time.strftime('%H:%M:%S')}] teardown (watchdog {exit_grace_s:g} s)", flush=True)
         faulthandler.dump_traceback_later(exit_grace_s, exit=True, file=sys.stderr)
         try:
-            if node is not None and hasattr(node, "close"):
+            if node is not None and hasattr(node, "close") and not half_built:
                 node.close()
             _phase("executor.shutdown")
             if executor is not None:
@@ -161,6 +164,19 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
         sys.stdout.flush()
         sys.stderr.flush()
     return code
+
+
+def _node_under_construction(exc: BaseException):
+    """The rclpy Node whose ``__init__`` raised ``exc`` (found in the traceback's frames), so that it is
+    destroyed like any other: otherwise its DDS participant's shared memory stays in /dev/shm."""
+    from rclpy.node import Node
+    tb = exc.__traceback__
+    while tb is not None:
+        candidate = tb.tb_frame.f_locals.get("self")
+        if isinstance(candidate, Node) and tb.tb_frame.f_code.co_name == "__init__":
+            return candidate
+        tb = tb.tb_next
+    return None
 
 
 def exit_process(code: int) -> None:
