@@ -18,11 +18,11 @@ test: setup
 
 setup: $(MSGS_STAMP)
 
-$(DEPS_STAMP): requirements.txt
+$(DEPS_STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -r requirements.txt
-	$(PY) -c "import sysconfig, pathlib; pathlib.Path(sysconfig.get_paths()['purelib'], 'coverage_project.pth').write_text(str(pathlib.Path.cwd()) + '\n')"
+	rm -f $(VENV)/lib/python*/site-packages/coverage_project.pth     # the old sys.path hook, no longer written
+	$(PY) -m pip install -q -r requirements.txt     # pip install -e .[build,test]: packages + commands
 	touch $@
 
 $(MSGS_STAMP): $(DEPS_STAMP) $(MSGS_SRC) scripts/build_msgs.sh

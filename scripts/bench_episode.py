@@ -12,14 +12,10 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.controllers import CvtController  # noqa: E402
 from scripts.bench_geometry import brute_force  # noqa: E402

@@ -11,14 +11,10 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from world_sim.config import Config  # noqa: E402
 from world_sim.fields import generate_fields  # noqa: E402

@@ -9,20 +9,16 @@ printed).  Last line key=value.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from robot_node.lpac import LpacNet, neighbour_sum  # noqa: E402
-from robot_node.perception import perception_input  # noqa: E402
-from world_sim.config import Config  # noqa: E402
-from world_sim.fields import generate_fields  # noqa: E402
-from world_sim.sensing import ObservationMaps, sense  # noqa: E402
+from robot_node.lpac import LpacNet, neighbour_sum
+from robot_node.perception import perception_input
+from world_sim.config import Config
+from world_sim.fields import generate_fields
+from world_sim.sensing import ObservationMaps, sense
 
 
 def timed_ms(fn, repeats=50, blocks=7):

@@ -23,13 +23,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scripts.swarm.spec import LaunchSpec  # noqa: E402
 from world_sim.config import load_config  # noqa: E402

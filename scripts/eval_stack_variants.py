@@ -18,13 +18,11 @@ import argparse
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from scripts.swarm.spec import LaunchSpec  # noqa: E402
 

@@ -20,14 +20,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worke
 
 import argparse
 import json
-import sys
 import time
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
 

@@ -17,14 +17,11 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worker process
 
 import argparse
-import sys
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from world_sim.config import load_config  # noqa: E402

@@ -17,13 +17,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worke
 
 import argparse
 import csv
-import sys
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)

@@ -35,8 +35,6 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from scripts import ros_env  # noqa: E402
 from scripts.swarm import domain, shm  # noqa: E402
 from scripts.swarm.spec import LaunchError, LaunchSpec, Resolved, prepare_out, resolve  # noqa: E402

@@ -18,9 +18,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.registry import DEFAULT_MODEL  # noqa: E402
 from scripts.launch_swarm import main as launch_main  # noqa: E402

@@ -12,10 +12,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
-import sys
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_node.registry import CONTROLLER_NAMES, make_controller  # noqa: E402
 from world_sim.config import load_config  # noqa: E402

@@ -26,13 +26,8 @@ import re
 import statistics
 import sys
 import time
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from scripts.ros_env import ros_environment  # noqa: E402
+from scripts.ros_env import ros_environment
 
 ARRAY_MAX = 16          # longer arrays are truncated unless --full
 ARRAY_HEAD = 4          # items shown of a truncated array
@@ -506,6 +501,12 @@ def main(argv: list[str] | None = None) -> int:
         return rc.run_node(lambda: _make_tool_node(args, out), argv=[])
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """Console entry point (``coverage-topics``): ``os._exit`` after the tool, which skips Fast DDS's static
+    destructors, which can hang (ros_common.exit_process)."""
     from world_sim import ros_common as rc
-    rc.exit_process(main())      # os._exit: skips Fast DDS's static destructors, which can hang (ros_common)
+    rc.exit_process(main())
+
+
+if __name__ == "__main__":
+    entry()

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -21,11 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from robot_node.lpac import LpacPolicy  # noqa: E402
-from robot_node.perception import dihedral  # noqa: E402
-from world_sim.config import load_config  # noqa: E402
+from robot_node.lpac import LpacPolicy
+from robot_node.perception import dihedral
+from world_sim.config import load_config
 
 PROFILES = {
     "cpu": dict(batch_graphs=8, lr=3e-4, epochs=100, max_minutes=60.0, cosine=1),

@@ -29,11 +29,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # `scripts` is a top-level package of the repo
-    sys.path.insert(0, str(REPO))
-
-from scripts import ros_env  # noqa: E402
+from scripts import ros_env
 
 pytestmark = pytest.mark.ros
 

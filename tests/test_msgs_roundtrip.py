@@ -6,15 +6,10 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # `scripts` is a top-level package of the repo
-    sys.path.insert(0, str(REPO))
-
-from scripts import ros_env  # noqa: E402
+from scripts import ros_env
 
 GNN = dict(
     stamp=(12, 345), frame_id="world", sender="robot_3", step=41, layer=2, hop=1,

@@ -2,17 +2,13 @@
 
     python tests/topics_publisher.py        # runs until SIGTERM/SIGINT
 """
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-
-from coverage_interfaces.msg import DualWeights, GnnPacket  # noqa: E402
-from geometry_msgs.msg import PoseStamped  # noqa: E402
-from world_sim import ros_common as rc  # noqa: E402
+from coverage_interfaces.msg import DualWeights, GnnPacket
+from geometry_msgs.msg import PoseStamped
+from world_sim import ros_common as rc
 
 RATE_HZ = 20.0
 LAMBDAS = [0.25, 0.75]

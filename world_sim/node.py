@@ -168,5 +168,10 @@ def main(argv: list[str] | None = None) -> int:
     return rc.run_node(lambda: WorldSimNode(base), ros_args)
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """Console entry point: the node, then ``os._exit`` (ros_common.exit_process), as under ``python -m``."""
     rc.exit_process(main())
+
+
+if __name__ == "__main__":
+    entry()

@@ -91,5 +91,10 @@ def main(argv: list[str] | None = None) -> int:
                                            args.cmd_timeout_s, args.cmd_vel_type, args.seed), ros_args)
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """Console entry point: the node, then ``os._exit`` (ros_common.exit_process), as under ``python -m``."""
     rc.exit_process(main())
+
+
+if __name__ == "__main__":
+    entry()
