@@ -31,13 +31,15 @@ from world_sim.atomic_file import write_json_atomic
 
 from .coordinator import DualCore, Update, parse_state
 
+# The node's own parameters (besides every config key): {name: (default, description)}.
+OPTIONS = {"state_file": ("", "JSON file of the last published update, resumed from on restart ('' = none)")}
+
 
 class DualCoordinatorNode(Node):
     def __init__(self, base):
         super().__init__("dual_coordinator")
         cfg = self.cfg = rc.declare_config(self, base)
-        opts = rc.declare_options(self, {"state_file": ("", "JSON file of the last published update, resumed "
-                                                            "from on restart ('' = none)")})
+        opts = rc.declare_options(self, OPTIONS)
         self.state_file = Path(opts["state_file"]) if opts["state_file"] else None
         resume = None
         if self.state_file is not None and self.state_file.exists():

@@ -35,13 +35,15 @@ from .effects import LogLine
 from .sim_core import Endpoints, SimCore, StepState
 
 TIMER_S = 0.05                 # start-up, deadlines, held statuses
+# The node's own parameters (besides every config key): {name: (default, description)}.
+OPTIONS = {"run_dir": ("", "run folder for world_sim_summary.json ('' = none)")}
 
 
 class WorldSimNode(Node):
     def __init__(self, base):
         super().__init__("world_sim")
         cfg = self.cfg = rc.declare_config(self, base)
-        run_dir = rc.declare_options(self, {"run_dir": ("", "run folder for world_sim_summary.json ('' = none)")})
+        run_dir = rc.declare_options(self, OPTIONS)
         self.summary_path = Path(run_dir["run_dir"]) / "world_sim_summary.json" if run_dir["run_dir"] else None
         self.finished, self.fatal, self.exit_code = False, None, 0
         t0 = time.monotonic()
