@@ -166,6 +166,16 @@ def _assert_same_node(node: Node, p, run_id=None):
             assert written["runtime.run_id"] == run_id
     else:                                                      # the stand-in driver keeps its flags
         assert k["arguments"] == p.argv and "parameters" not in k
+    # the command line launch_ros (Jazzy) builds from these: the node reads the same as from the launcher's
+    from world_sim.ros_common import split_argv
+    cmd = [k["executable"], *k["arguments"], "--ros-args", "-r", f"__node:={k['name']}"]
+    cmd += [a for f in k.get("parameters", []) for a in ("--params-file", f)]
+    cmd += ["-r", f"__ns:=/{k['namespace']}"] if "namespace" in k else []
+    ours, ros_args = split_argv(cmd[1:])
+    assert ours == split_argv(p.argv)[0]
+    if p.kind == "robot":
+        from robot_node.node import _robot_id                 # the namespace the node gives itself
+        assert _robot_id(ros_args) == p.index
 
 
 SPECS = {
