@@ -21,6 +21,8 @@ DDS stays on this host: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the repo's l
 (``scripts.ros_env.ros_environment``; it refuses to start when the profile is missing), in a free
 ROS_DOMAIN_ID unless the environment sets one.  --spawn fork (default) forks every node from one
 pre-imported process (scripts/swarm/fork_server.py); --spawn exec starts `python -m <package>.node`.
+--network lan --peers 10.77.0.0/24 gives every node the LAN profile of its host instead (OUT/dds/,
+scripts/swarm/lan.py); --netns NS=process,... starts those nodes in network namespace NS.
 """
 from __future__ import annotations
 
@@ -72,14 +74,24 @@ def environment() -> dict:
         raise LaunchError(f"refusing to start: {exc} (DDS would fall back to multicast on every interface)") from None
 
 
+def lan_environments(r: Resolved, env: dict) -> dict:
+    """--network lan: {netns or None (this host): the environment with that host's LAN profile}."""
+    if r.spec.network != "lan":
+        return {}
+    from scripts.swarm.lan import parse_peers, write_profiles
+    paths = write_profiles(r.out, parse_peers(r.spec.peers), {p.netns for p in r.processes})
+    return {ns: ros_env.ros_environment(int(env["ROS_DOMAIN_ID"]), env, lan_profile=path) for ns, path in paths.items()}
+
+
 class Run:
     """One episode: the supervisor's processes, the recorder's summary merged into launch_summary.json."""
 
-    def __init__(self, r: Resolved, env: dict):
-        self.r, self.spec, self.out, self.env = r, r.spec, r.out, env
+    def __init__(self, r: Resolved, env: dict, host_envs: dict | None = None):
+        self.r, self.spec, self.out, self.env, self.host_envs = r, r.spec, r.out, env, host_envs or {}
         s = self.spec
         self.summary = {"robots": s.robots, "steps": s.steps, "controller": s.controller, "formulation": s.formulation,
-                        "spawn": s.spawn, "domain_id": int(env["ROS_DOMAIN_ID"]), "run_id": r.run_id,
+                        "spawn": s.spawn, "network": s.network, "domain_id": int(env["ROS_DOMAIN_ID"]),
+                        "run_id": r.run_id,
                         "launcher_pid": os.getpid(), "lockstep": r.cfg.runtime.lockstep,
                         "gnn": r.cfg.runtime.gnn_mode, "gnn_loss": r.cfg.runtime.gnn_loss,
                         "external": list(r.cfg.runtime.external_robots), "respawned": {}, "stop_reason": "running",
@@ -112,7 +124,7 @@ class Run:
         if s.spawn == "fork":
             from scripts.swarm.fork_server import ForkServer
             forker = ForkServer([p.module for p in self.r.processes], torch_too=s.controller == "lpac")
-        self.sup = Supervisor(self.out, self.env, forker, respawned=self.summary["respawned"])
+        self.sup = Supervisor(self.out, self.env, forker, respawned=self.summary["respawned"], host_envs=self.host_envs)
         t0 = time.monotonic()
         self.sup.start_all(self.r.processes)
         self.summary["spawn_s"] = time.monotonic() - t0
@@ -217,7 +229,7 @@ def launch(spec: LaunchSpec) -> dict:
                   f"run's: their messages are dropped by run id)", file=sys.stderr, flush=True)
         os.environ.update(env)                 # forked children read these at rclpy.init
         prepare_out(r)
-        run = Run(r, env)
+        run = Run(r, env, lan_environments(r, env))
         write_summary(r.out, run.summary)      # the domain: what topic tools need to inspect the swarm
         print(f"launch_swarm: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} run id {r.run_id} (inspect: ROS_DOMAIN_ID="
               f"{env['ROS_DOMAIN_ID']} python scripts/topics.py list)", file=sys.stderr, flush=True)

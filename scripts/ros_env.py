@@ -17,7 +17,7 @@ Real robots talk across hosts (e.g. through a bridge) and opt out of the loopbac
 profile explicitly with COVERAGE_DDS_PROFILE=none: then FASTRTPS_DEFAULT_PROFILES_FILE
 is left as the base environment has it. COVERAGE_DDS_PROFILE=<path>
 uses another profile file instead (which must keep itself on loopback); unset or empty means
-PROFILE_PATH.
+PROFILE_PATH. A swarm across hosts passes lan_profile= (the launcher's --network lan, scripts/swarm/lan.py).
 
 The rest of the environment is passed through unchanged: the ROS wheels re-exec Python
 once to set LD_LIBRARY_PATH and mark it with _ROS_WHEELS_BOOTSTRAP_COMPLETE=1; a child
@@ -163,8 +163,14 @@ def _try_lock(path: str) -> int | None:
     return fd
 
 
-def ros_environment(domain_id: int | None = None, base: dict | None = None) -> dict:
+LAN_DISCOVERY_RANGE = "SUBNET"   # with a LAN profile: the profile decides (docs/ros_stack.md, "Swarm across hosts")
+
+
+def ros_environment(domain_id: int | None = None, base: dict | None = None, lan_profile: str | None = None) -> dict:
     """Copy of `base` (default os.environ) with this project's ROS/DDS settings.
+
+    ``lan_profile``: a LAN profile (scripts/swarm/lan.py) instead of the loopback one, with
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LAN_DISCOVERY_RANGE (COVERAGE_DDS_PROFILE is not consulted).
 
     ROS_DOMAIN_ID: `domain_id` if given, else the base's ROS_DOMAIN_ID if set, else a
     domain claimed with free_domain_id() and held until this process exits.
@@ -177,8 +183,13 @@ def ros_environment(domain_id: int | None = None, base: dict | None = None) -> d
         domain_id = claim
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if lan_profile is None else LAN_DISCOVERY_RANGE
     env["RMW_IMPLEMENTATION"] = RMW
+    if lan_profile is not None:
+        if not os.path.isfile(lan_profile):
+            raise FileNotFoundError(f"Fast DDS profile not found: {lan_profile}")
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = os.path.abspath(lan_profile)
+        return env
 
     choice = env.get("COVERAGE_DDS_PROFILE", "")
     if choice.lower() != "none":

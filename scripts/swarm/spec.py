@@ -28,7 +28,7 @@ NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordin
 # What an earlier run leaves in its folder: removed by --overwrite (other files are left alone).
 RUN_FILES = ("episode.csv", "episode.json", "episode_exact.jsonl", "episode.png", "config.toml", "pids.json",
              "dual_state.json", "*_summary.json", "robot_*.trace.jsonl")
-RUN_DIRS = ("logs", "params")
+RUN_DIRS = ("logs", "params", "dds")
 
 
 class LaunchError(RuntimeError):
@@ -72,6 +72,12 @@ _OPTIONS = [
     ("standin_latency_s", "--standin-latency-s", dict(type=float, default=0.05)),
     ("standin_noise_m", "--standin-noise-m", dict(type=float, default=0.0)),
     ("standin_cmd_timeout_s", "--standin-cmd-timeout-s", dict(type=float, default=1.0)),
+    ("network", "--network", dict(default="loopback", choices=("loopback", "lan"),
+                                  help="loopback: this host only (default); lan: the LAN profile on --peers")),
+    ("peers", "--peers", dict(default="", help="lan: peer addresses or subnets, e.g. 10.77.0.1,10.77.0.2 or "
+                                               "10.77.0.0/24")),
+    ("netns", "--netns", dict(default="", help="lan, exec spawn: NS=process,...;NS=... start those processes with "
+                                               "`ip netns exec NS` (hosts simulated on one machine)")),
 ]
 FLAGS = {name: flag for name, flag, _ in _OPTIONS}
 # spec field -> config key it overrides (None: the flag is not given)
@@ -118,6 +124,9 @@ class LaunchSpec:
     standin_latency_s: float = 0.05
     standin_noise_m: float = 0.0
     standin_cmd_timeout_s: float = 1.0
+    network: str = "loopback"
+    peers: str = ""
+    netns: str = ""
 
     @staticmethod
     def parser(description: str = "") -> argparse.ArgumentParser:
@@ -154,6 +163,7 @@ class Process:
     index: int | None
     argv: list[str]            # after `python -m <module>` (or main(argv) in the fork server)
     params: dict               # the params file's content ({} for the stand-in: it keeps its flags)
+    netns: str | None = None   # network namespace to start it in (--netns), None: the launcher's
 
     @property
     def module(self) -> str:
@@ -213,6 +223,12 @@ def _config(spec: LaunchSpec, run_id: int) -> Config:
 def _check_launcher_options(spec: LaunchSpec) -> None:
     if spec.max_rate_hz is not None and spec.realtime:
         raise LaunchError("--max-rate-hz caps lockstep stepping; with --realtime the rate is --rate-hz")
+    if spec.network == "lan" and not spec.peers.strip():
+        _fail("--peers", "--network lan needs the peers' addresses or subnet, e.g. 10.77.0.0/24")
+    if spec.network != "lan" and (spec.peers or spec.netns):
+        _fail("--peers" if spec.peers else "--netns", "only with --network lan")
+    if spec.netns and spec.spawn != "exec":
+        _fail("--netns", "needs --spawn exec (a forked process cannot change its network namespace)")
     if spec.respawn_max < 0:
         _fail("--respawn-max", f"must be >= 0, got {spec.respawn_max}")
     for name, lo_open in (("standin_latency_s", False), ("standin_noise_m", False), ("standin_cmd_timeout_s", True)):
@@ -281,6 +297,14 @@ def resolve(spec: LaunchSpec, launcher_pid: int | None = None) -> Resolved:
             rt.cmd_vel_type, "--seed", str(i)], {}) for i in rt.external_robots]
     procs.append(node("recorder", "recorder", run_dir=str(out),
                       launcher_pid=os.getpid() if launcher_pid is None else launcher_pid))
+    if spec.network == "lan":
+        from scripts.swarm.lan import parse_netns, parse_peers
+        parse_peers(spec.peers)
+        hosts = parse_netns(spec.netns)
+        unknown = sorted(set(hosts) - {p.name for p in procs})
+        if unknown:
+            _fail("--netns", f"no such process: {', '.join(unknown)}")
+        procs = [dataclasses.replace(p, netns=hosts.get(p.name)) for p in procs]
     return Resolved(spec, cfg, out, model, procs)
 
 

@@ -45,10 +45,12 @@ class Child:
 
 
 def exec_child(proc: Process, log: Path, env: dict) -> Child:
-    """``python -m <module> <argv>``: one interpreter per node (what a real robot runs)."""
+    """``python -m <module> <argv>``: one interpreter per node (what a real robot runs); in its network
+    namespace through ``ip netns exec`` (which execs: the PID is the node's own) when it has one."""
     from world_sim.ros_common import set_parent_death_signal
+    prefix = ["ip", "netns", "exec", proc.netns] if proc.netns else []
     with open(log, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", proc.module] + proc.argv, cwd=str(REPO), env=env, stdout=f,
+        p = subprocess.Popen(prefix + [sys.executable, "-m", proc.module] + proc.argv, cwd=str(REPO), env=env, stdout=f,
                              stderr=subprocess.STDOUT, preexec_fn=set_parent_death_signal)
     return Child(proc, p.pid, log, popen=p)
 
@@ -62,12 +64,14 @@ class Supervisor:
     retired: list = field(default_factory=list)  # processes that died and were restarted
     pids: dict = field(default_factory=dict)
     respawned: dict = field(default_factory=dict)
+    host_envs: dict = field(default_factory=dict)  # --network lan: {netns or None: env with its host's profile}
 
     def start(self, proc: Process, fork: bool = True) -> Child:
         log = self.out / "logs" / f"{proc.name}.log"
         if log.exists():            # a restarted process keeps the log of the one before it
             log = log.with_name(f"{proc.name}.restart{len(self.respawned.get(proc.name, []))}.log")
-        child = self.forker.start(proc, log) if fork and self.forker is not None else exec_child(proc, log, self.env)
+        child = self.forker.start(proc, log) if fork and self.forker is not None else exec_child(
+            proc, log, self.host_envs.get(proc.netns, self.env))
         if proc.name in self.pids:
             earlier = [k for k in self.pids if k.startswith(proc.name + "#")]
             self.pids[f"{proc.name}#{len(earlier)}"] = self.pids[proc.name]
