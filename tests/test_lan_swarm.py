@@ -15,6 +15,7 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 
 from tests.stack_helpers import N, _check_hygiene, _launch, _shm
@@ -35,12 +36,12 @@ def _ip(*args, check=True):
 class Lan:
     """The namespaces and links of one run, named with this process's PID (parallel runs cannot collide)."""
 
-    def __init__(self):
+    def __init__(self, hosts=tuple(HOSTS)):
         tag = os.getpid()
         self.bridge_ns, self.bridge = f"covlan{tag}br", f"cvbr{tag}"
-        self.hosts = {k: f"covlan{tag}h{k}" for k in HOSTS}
-        self.veth_host = {k: f"cvh{tag}x{k}" for k in HOSTS}      # the host's end, inside the host
-        self.veth_br = {k: f"cvb{tag}x{k}" for k in HOSTS}        # the bridge's end, inside the bridge namespace
+        self.hosts = {k: f"covlan{tag}h{k}" for k in hosts}
+        self.veth_host = {k: f"cvh{tag}x{k}" for k in hosts}      # the host's end, inside the host
+        self.veth_br = {k: f"cvb{tag}x{k}" for k in hosts}        # the bridge's end, inside the bridge namespace
         self.made: list[str] = []
 
     def _netns_add(self, name):
@@ -135,6 +136,40 @@ def test_six_robots_on_three_hosts_equal_the_in_process_episode(tmp_path, small_
         assert rx > 500 and tx > 500, grown
     profiles = {p.name: p.read_text() for p in (out / "dds").glob("*.xml")}
     assert len(profiles) == 3 and all("<type>SHM</type>" not in t for t in profiles.values()), profiles.keys()
+
+
+def test_an_external_robots_stand_in_on_a_host_of_its_own(tmp_path, small_config):
+    """Robot 1 is "real": its stand-in driver runs alone on host 4 (real time, 5 Hz, 4 robots); world_sim
+    reads its pose across the bridge, the robot moves on its commands, host 4's veth carries RTPS."""
+    hosts = {1: "world_sim,dual_coordinator,recorder", 2: "robot_0,robot_1", 3: "robot_2,robot_3", 4: "standin_1"}
+    steps, robots = 20, 4
+    before_links, before_ns = _link_names(), _ip("netns", "list").stdout
+    shm_before = _shm()
+    lan = Lan(tuple(hosts))
+    out = tmp_path / "lan_external"
+    try:
+        lan.up()
+        c0 = lan.counters()
+        netns = ";".join(f"{lan.hosts[k]}={names}" for k, names in hosts.items())
+        _launch(out, small_config, "dcvt", steps, timeout=400, robots=robots, extra=[
+            "--spawn", "exec", "--network", "lan", "--peers", ",".join(f"{SUBNET}.{k}" for k in hosts),
+            "--netns", netns, "--realtime", "--rate-hz", "5", "--external", "1", "--standin-noise-m", "0.05"])
+        c1 = lan.counters()
+    finally:
+        left = lan.down()
+    assert _link_names() == before_links and _ip("netns", "list").stdout == before_ns
+    assert not left, f"processes left in the namespaces: {left}"
+    summary = _check_hygiene(out, shm_before, robots=robots, processes=robots + 3)
+    assert summary["stop_reason"] == "completed" and summary["external"] == [1] and not summary["dead_robots"]
+    rows = _rows(out)
+    assert len(rows) == steps + 1 and all(1 in r["live"] for r in rows)
+    pos = np.array([r["positions_m"] for r in rows]).reshape(-1, robots, 2)
+    assert np.sqrt(((pos[-1, 1] - pos[0, 1]) ** 2).sum()) > 1.0            # moved on its commands
+    step = np.sqrt((np.diff(pos[:, 1], axis=0) ** 2).sum(-1))
+    assert not np.allclose(step, np.round(step / 0.5) * 0.5)                # the driver's noisy pose
+    grown = {k: (c1[k][0] - c0[k][0], c1[k][1] - c0[k][1]) for k in hosts}
+    print(f"veth packets (rx, tx) per host, external stand-in on host 4: {grown}")
+    assert all(rx > 200 and tx > 200 for rx, tx in grown.values()), grown
 
 
 def test_lan_options_are_checked_before_anything_starts(tmp_path):
