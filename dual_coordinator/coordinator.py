@@ -91,9 +91,8 @@ class DualCore:
         return self.rules.run_id
 
     def _reject(self, source: str, rejection: Rejection) -> None:
-        if self.rejections.add(source, rejection):             # logged once per (source, kind)
-            self.logs.append(LogLine("error", f"dropped {rejection.kind} input from {source}: {rejection.reason} "
-                                       f"(further ones counted, not logged)"))
+        if (line := self.rejections.note(source, rejection)) is not None:     # once per (source, kind)
+            self.logs.append(LogLine("error", line))
 
     def on_info(self, msg) -> list[Update]:
         info = check_world_info(msg, self.rules, self.info)

@@ -93,9 +93,7 @@ class DualCoordinatorNode(Node):
         self.write_summary()
 
 
-def main(argv: list[str] | None = None) -> int:
-    base, ros_args = rc.base_config(argv, __doc__)
-    return rc.run_node(lambda: DualCoordinatorNode(base), ros_args)
+main = rc.node_main(DualCoordinatorNode, __doc__)
 
 
 def entry() -> None:

@@ -206,9 +206,8 @@ class RobotCore:
     # -- bad input ----------------------------------------------------------------------------------
     def _reject(self, source: str, rej: bv.Rejection) -> None:
         self.dropped[rej.kind] += 1
-        if self.rejections.add(source, rej):
-            self._fx.append(Log("warning", f"dropped {rej.kind} input from {source}: {rej.reason} (further ones "
-                                           f"counted, not logged)"))
+        if (line := self.rejections.note(source, rej)) is not None:
+            self._fx.append(Log("warning", line))
 
     def _base(self) -> int | None:
         """The step this robot is at (None: not known yet, a robot joining a running episode)."""

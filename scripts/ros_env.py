@@ -72,6 +72,18 @@ class DomainClaim(int):
         self.release()
 
 
+def _port_taken(port: int) -> bool:
+    """True if a UDP socket is bound on 127.0.0.1:``port`` (a bind probe)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                return True
+            raise
+    return False
+
+
 def _ports_free(domain_id: int) -> bool:
     """True if the RTPS discovery ports of participant 0 are free on 127.0.0.1.
 
@@ -79,30 +91,14 @@ def _ports_free(domain_id: int) -> bool:
     metatraffic port. This catches DDS processes that do not use our lock files.
     """
     base = 7400 + 250 * domain_id
-    for port in (base, base + 10):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError as e:
-                if e.errno == errno.EADDRINUSE:
-                    return False
-                raise
-    return True
+    return not any(_port_taken(port) for port in (base, base + 10))
 
 
 def participants_present(domain_id: int, max_participants: int = 32) -> bool:
     """True if a DDS participant holds one of the domain's first unicast metatraffic ports on
     127.0.0.1 (7410 + 250 id + 2 k): someone is in the domain, whether or not its names are known yet."""
     base = 7410 + 250 * domain_id
-    for k in range(max_participants):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", base + 2 * k))
-            except OSError as e:
-                if e.errno == errno.EADDRINUSE:
-                    return True
-                raise
-    return False
+    return any(_port_taken(base + 2 * k) for k in range(max_participants))
 
 
 def free_domain_id(rng: random.Random | None = None) -> DomainClaim:
@@ -147,7 +143,6 @@ def claim_for_launch(domain_id: int) -> DomainClaim:
 
 
 def _lock_path(domain_id: int) -> str:
-    os.makedirs(LOCK_DIR, exist_ok=True)
     return os.path.join(LOCK_DIR, f"{domain_id}.lock")
 
 

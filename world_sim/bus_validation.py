@@ -68,6 +68,13 @@ class RejectionLog:
         self.counts[key] += 1
         return self.counts[key] == 1
 
+    def note(self, source: str, rejection: Rejection) -> str | None:
+        """Count it; the log line the first time its (source, kind) is seen, else None."""
+        if not self.add(source, rejection):
+            return None
+        return (f"dropped {rejection.kind} input from {source}: {rejection.reason} "
+                f"(further ones counted, not logged)")
+
     def by_kind(self) -> dict[str, int]:
         out: Counter = Counter()
         for (_, kind), c in self.counts.items():

@@ -237,6 +237,9 @@ def _check_cross(cfg: Config) -> None:
     if s.local_map_px % s.cnn_map_px:
         raise ConfigError(f"config key 'sensing.local_map_px' ({s.local_map_px}) must be a multiple of "
                           f"'sensing.cnn_map_px' ({s.cnn_map_px}) for area downsampling")
+    if cfg.runtime.max_rate_hz and not cfg.runtime.lockstep:
+        raise ConfigError(f"config key 'runtime.max_rate_hz' ({cfg.runtime.max_rate_hz}) caps lockstep stepping; "
+                          f"with 'runtime.lockstep' false the rate is 'runtime.rate_hz'")
     bad = [i for i in cfg.runtime.external_robots if i >= cfg.robots.num_robots]
     if bad:
         raise ConfigError(f"config key 'runtime.external_robots' ({bad}) not in 0..{cfg.robots.num_robots - 1}")

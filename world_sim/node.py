@@ -165,9 +165,7 @@ class WorldSimNode(Node):
         self.write_summary()
 
 
-def main(argv: list[str] | None = None) -> int:
-    base, ros_args = rc.base_config(argv, __doc__)
-    return rc.run_node(lambda: WorldSimNode(base), ros_args)
+main = rc.node_main(WorldSimNode, __doc__)
 
 
 def entry() -> None:

@@ -137,9 +137,7 @@ def merge_orphaned(path: Path, rec: dict) -> None:
     write_json_atomic(path, summary)
 
 
-def main(argv: list[str] | None = None) -> int:
-    base, ros_args = rc.base_config(argv, __doc__)
-    return rc.run_node(lambda: make_node(base), ros_args)
+main = rc.node_main(make_node, __doc__)
 
 
 def entry() -> None:

@@ -274,6 +274,15 @@ def base_config(argv: list[str] | None, description: str):
     return load_config(args.config), ["--ros-args"] + ros_args[1:] if ros_args else []
 
 
+def node_main(make_node, description: str):
+    """A node module's ``main(argv) -> int``: its command line (``base_config``), then ``run_node``
+    with ``make_node(base_config)``."""
+    def main(argv: list[str] | None = None) -> int:
+        base, ros_args = base_config(argv, description)
+        return run_node(lambda: make_node(base), ros_args)
+    return main
+
+
 def params_file_text(node_name: str, parameters: dict) -> str:
     """A ROS 2 params file (``/**: ros__parameters:``; JSON is YAML) for one node."""
     import json

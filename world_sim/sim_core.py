@@ -91,11 +91,7 @@ class SimCore:
         self.num_steps = cfg.episode.num_steps
         self.lockstep = rt.lockstep
         self.stamped = rt.cmd_vel_type == "twist_stamped"
-        self.external = sorted(set(int(i) for i in rt.external_robots))
-        if any(not 0 <= i < n for i in self.external):
-            raise ValueError(f"runtime.external_robots {self.external} not in 0..{n - 1}")
-        if rt.max_rate_hz and not rt.lockstep:
-            raise ValueError("runtime.max_rate_hz caps lockstep stepping; in real time the rate is runtime.rate_hz")
+        self.external = sorted(rt.external_robots)          # the config checked range and uniqueness
         self.min_step_s = 1.0 / rt.max_rate_hz if rt.max_rate_hz else 0.0
         self.setup = EpisodeSetup.make(cfg)
         self.world = WorldStepper.from_setup(self.setup)
@@ -120,9 +116,8 @@ class SimCore:
         return self.step >= self.num_steps
 
     def _reject(self, source: str, rejection: Rejection, out: list) -> None:
-        if self.rejections.add(source, rejection):
-            out.append(LogLine("error", f"dropped {rejection.kind} input from {source}: {rejection.reason} "
-                                        f"(further ones counted, not logged)"))
+        if (line := self.rejections.note(source, rejection)) is not None:
+            out.append(LogLine("error", line))
 
     def _fresh(self, i: int, now: float) -> bool:
         if i not in self.external:

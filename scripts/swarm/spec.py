@@ -221,8 +221,6 @@ def _config(spec: LaunchSpec, run_id: int) -> Config:
 
 
 def _check_launcher_options(spec: LaunchSpec) -> None:
-    if spec.max_rate_hz is not None and spec.realtime:
-        raise LaunchError("--max-rate-hz caps lockstep stepping; with --realtime the rate is --rate-hz")
     if spec.network == "lan" and not spec.peers.strip():
         _fail("--peers", "--network lan needs the peers' addresses or subnet, e.g. 10.77.0.0/24")
     if spec.network != "lan" and (spec.peers or spec.netns):
