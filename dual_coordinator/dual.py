@@ -37,11 +37,6 @@ def constrained_update(lam: np.ndarray, slack: np.ndarray, step_size: float) -> 
     return np.maximum(np.asarray(lam) + step_size * np.asarray(slack), 0.0)
 
 
-def sample_thresholds(rng: np.random.Generator, num: int, mu: float, std: float) -> np.ndarray:
-    """alpha_m ~ N(mu, std) in normalised cost units (paper, Constrained Coverage)."""
-    return rng.normal(mu, std, size=num)
-
-
 class DualState:
     """The dual variables of one episode and the period bookkeeping around them.
 
@@ -114,21 +109,3 @@ class DualState:
         self._count = 0
         self.updates += 1
         return True
-
-
-def weights_for_step(updates: dict[int, tuple[int, np.ndarray]], step: int, period_steps: int,
-                     lockstep: bool = True):
-    """The field weights that hold for the action at ``step``, or None while they are still due.
-
-    ``updates`` maps update_index -> (valid_from_step, weights).  The weights for step t are those
-    valid from the latest update step <= t.  In lockstep, update k = floor(t / T) is due at step kT
-    and the robot waits for it (None); in real time it takes the latest it has.
-    """
-    usable = [(vf, k, w) for k, (vf, w) in updates.items() if vf <= step]
-    if lockstep:
-        due = step // period_steps
-        if due not in updates or updates[due][0] > step:
-            return None
-    if not usable:
-        return None
-    return max(usable, key=lambda u: (u[0], u[1]))[2]

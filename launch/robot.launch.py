@@ -3,14 +3,17 @@
     ros2 launch launch/robot.launch.py robot_id:=3 params_file:=robot_3.yaml
     ros2 launch launch/robot.launch.py robot_id:=3 config:=run.toml controller:=dcvt
 
-The node ``robot_node`` in namespace robot_<i> (``robot-node``, the console entry point), as the
-launcher starts robot_<i>: ``params_file`` (e.g. the swarm host's ``OUT/params/robot_<i>.yaml``)
-gives its parameters, ``config`` the config defaults (``--config``), and ``controller``, ``model``,
-``run_dir`` override the file.  ``external:=true`` (default: a real robot) puts robot_id into
-``runtime.external_robots``: the pose comes from the robot's driver (docs/ros_stack.md, "Real robots").
-The DDS environment is the launcher's loopback profile unless ``dds_profile:=none`` (a robot that
-talks to the swarm across hosts) or another profile path.  Overridden parameters are written to a
-params file in a temporary folder.  ``launch``/``launch_ros`` are imported only inside the functions.
+The node ``robot_node`` in namespace robot_<i> (package robot_node, executable robot_node: the
+colcon-built ``lib/robot_node/robot_node``), as the launcher starts robot_<i>: ``params_file`` (e.g. the
+swarm host's ``OUT/params/robot_<i>.yaml``) gives its parameters, ``config`` the config defaults
+(``--config``), and ``controller``, ``model``, ``run_dir`` override the file. ``external:=true``
+(default: a real robot) puts robot_id into ``runtime.external_robots``: the pose comes from the robot's
+driver (docs/ros_stack.md, "Real robots"). The DDS environment is the launcher's loopback profile unless
+``dds_profile:=none`` (a robot that talks to the swarm across hosts) or another profile path. Overridden
+parameters are written to a params file in a temporary folder. ``launch``/``launch_ros`` are imported
+only inside the functions. It runs from the repo checkout with the repo pip-installed (it reads the
+launch spec of ``scripts/swarm``, which no ROS package installs); without it, ``ros2 run robot_node
+robot_node --ros-args --params-file robot_3.yaml``.
 """
 
 ARGUMENTS = (("robot_id", None, "robot index i (namespace robot_<i>)"),
@@ -45,7 +48,7 @@ def _setup(context, *args, **kwargs):
     if node.params_file is None and node.parameters:
         files = [write_params(node, tempfile.mkdtemp(prefix=f"coverage_robot_{robot_id}_"))]
     actions = [SetEnvironmentVariable(k, val) for k, val in dds_environment(v["dds_profile"]).items()]
-    return actions + [Node(executable=node.executable, name=node.name, namespace=node.namespace,
+    return actions + [Node(package=node.package, executable=node.executable, name=node.name, namespace=node.namespace,
                            parameters=files, arguments=node.arguments, additional_env=node.env)]
 
 

@@ -29,7 +29,8 @@ def _setup(context, *args, **kwargs):
     prepare_out(r)                                     # config.toml and params/<process>.yaml
     actions = [SetEnvironmentVariable(k, v) for k, v in swarm.environment.items()]
     for n in swarm.nodes:
-        kwargs = dict(executable=n.executable, name=n.name, arguments=n.arguments, additional_env=n.env)
+        kwargs = dict(package=n.package, executable=n.executable, name=n.name, arguments=n.arguments,
+                      additional_env=n.env)
         if n.namespace:
             kwargs["namespace"] = n.namespace
         if n.ros_parameters():

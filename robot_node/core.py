@@ -38,10 +38,11 @@ from world_sim import bus_validation as bv
 from world_sim.config import Config
 from world_sim.effects import LogLine
 from world_sim.sensing import Observation, ObservationMaps
+from world_sim.weights_timing import weights_for_step
 from world_sim.world import goal_velocity
 
 from .gnn_exchange import (MODE_DELAYED, MODE_EXACT, DelayedExchange, GnnExchange, Packet, neighbour_set,
-                           subscription_targets, weights_for_step)
+                           subscription_targets)
 
 CONTROLLERS = ("lpac", "dcvt")
 # Steps of inputs kept ahead of the robot: a real-time robot may lag a tick jump behind the world.

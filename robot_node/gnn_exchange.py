@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dual_coordinator.dual import weights_for_step  # noqa: F401 - the robots' use of it
 from .lpac import LpacNet, delayed_robot_step, neighbour_sum, pack_delayed, unpack_delayed
 
 

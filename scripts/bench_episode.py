@@ -20,7 +20,7 @@ import torch
 from robot_node.controllers import CvtController  # noqa: E402
 from scripts.bench_geometry import brute_force  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
-from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
+from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 from world_sim.world import goal_velocity, integrate  # noqa: E402
 
 

@@ -61,7 +61,7 @@ def run_job(job) -> str:
     torch.set_num_threads(1)
     from robot_node.registry import make_controller
     from world_sim.config import load_config
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     over = {"robots.num_robots": args.robots, "fields.num_fields": args.fields, "episode.num_steps": args.steps,
             "dual.formulation": args.formulation}
     if mu is not None:

@@ -25,7 +25,7 @@ import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
-from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
+from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
 
 @dataclass

@@ -24,7 +24,7 @@ import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)
-from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
+from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
            "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac",

@@ -20,7 +20,9 @@ wait, SIGKILL) on success, failure or Ctrl-C, and only this run's unmapped share
 DDS stays on this host: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the repo's loopback profile
 (``scripts.ros_env.ros_environment``; it refuses to start when the profile is missing), in a free
 ROS_DOMAIN_ID unless the environment sets one.  --spawn fork (default) forks every node from one
-pre-imported process (scripts/swarm/fork_server.py); --spawn exec starts `python -m <package>.node`.
+pre-imported process (scripts/swarm/fork_server.py); --spawn exec starts `python -m <package>.node`,
+or with --ros-prefix PREFIX the ROS executables of a colcon install (PREFIX/<package>/lib/<package>/...,
+what `ros2 run` starts; source PREFIX/setup.bash first).
 --network lan --peers 10.77.0.0/24 gives every node the LAN profile of its host instead (OUT/dds/,
 scripts/swarm/lan.py); --netns NS=process,... starts those nodes in network namespace NS.
 """
@@ -91,7 +93,8 @@ class Run:
         s = self.spec
         self.summary = {"robots": s.robots, "steps": s.steps, "controller": s.controller, "formulation": s.formulation,
                         "spawn": s.spawn, "network": s.network, "domain_id": int(env["ROS_DOMAIN_ID"]),
-                        "run_id": r.run_id,
+                        "run_id": r.run_id, "ros_prefix": s.ros_prefix or None,
+                        "executables": {p.name: p.executable or f"python -m {p.module}" for p in r.processes},
                         "launcher_pid": os.getpid(), "lockstep": r.cfg.runtime.lockstep,
                         "gnn": r.cfg.runtime.gnn_mode, "gnn_loss": r.cfg.runtime.gnn_loss,
                         "external": list(r.cfg.runtime.external_robots), "respawned": {}, "stop_reason": "running",

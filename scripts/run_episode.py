@@ -16,7 +16,7 @@ from pathlib import Path
 
 from robot_node.registry import CONTROLLER_NAMES, make_controller  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
-from world_sim.episode import Episode, EpisodeSetup  # noqa: E402
+from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 from world_sim.run_log import RunLog, plot_run  # noqa: E402
 
 

@@ -31,7 +31,7 @@ def _rows(out: Path):
 
 def _in_process_rows(cfg):
     from robot_node.registry import make_controller
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     recs = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg, None)).run()
     return [{"costs": r.costs.tolist(), "lambda": r.lam.tolist(), "positions_m": r.positions_m.ravel().tolist()}
             for r in recs]

@@ -5,7 +5,7 @@ import pytest
 from robot_node.controllers import (CvtController, SwarmView, centralized_goals, clairvoyant_goals,
                                     decentralized_goal, sfcc_weights)
 from world_sim.config import Config
-from world_sim.episode import Episode, EpisodeSetup
+from dual_coordinator.episode import Episode, EpisodeSetup
 from world_sim.geometry import CoverageGeometry
 from world_sim.sensing import ObservationMaps, position_to_pixel, sense
 from world_sim.world import World, comm_adjacency

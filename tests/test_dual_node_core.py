@@ -11,7 +11,7 @@ from dual_coordinator.coordinator import CONFLICT, NEW, REPEAT, DualCore, DualFe
 from dual_coordinator.dual import DualState
 from robot_node.controllers import CvtController
 from world_sim.config import Config
-from world_sim.episode import Episode, EpisodeSetup
+from dual_coordinator.episode import Episode, EpisodeSetup
 
 RID = 77_000_001
 N, STEPS = 4, 30

@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from robot_node.gnn_exchange import (MODE_DELAYED, DelayedExchange, GnnExchange, Packet, neighbour_set,
-                                     subscription_targets, weights_for_step)
+                                     subscription_targets)
 from robot_node.lpac import LpacPolicy, delayed_forward, staged_forward
 from world_sim.config import load_config
+from world_sim.weights_timing import weights_for_step
 from world_sim.world import comm_adjacency
 
 CFG = load_config(None, {"world.size_m": 256.0, "sensing.local_map_px": 128, "sensing.cnn_map_px": 16,

@@ -13,7 +13,6 @@ import importlib.util
 import re
 import sys
 import tempfile
-import tomllib
 import types
 from pathlib import Path
 
@@ -24,8 +23,9 @@ from scripts.swarm.launch_description import NODE_ENV, read_params_file
 from scripts.swarm.spec import NODE_MODULES, REPO, LaunchError, LaunchSpec, resolve
 
 LAUNCH = REPO / "launch"
-ENTRY_MODULES = {name: target.split(":")[0] for name, target in
-                 tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"].items()}
+# (ROS package, executable) -> module: the console_scripts of each ament_python package's setup.py
+ENTRY_MODULES = {(pkg, name): module for pkg in ("world_sim", "dual_coordinator", "robot_node")
+                 for name, module in re.findall(r'"(\w+) = ([\w.]+):entry"', (REPO / pkg / "setup.py").read_text())}
 # what launch_ros.actions.Node accepts (Jazzy), of which these files may use any
 NODE_KWARGS = {"executable", "package", "name", "namespace", "exec_name", "parameters", "remappings",
                "ros_arguments", "arguments", "additional_env", "output", "respawn", "respawn_delay", "on_exit"}
@@ -151,7 +151,7 @@ def _assert_same_node(node: Node, p, run_id=None):
     """A described node is the launcher's process p: entry point of p's module, the node's own name,
     its namespace, the arguments before --ros-args, the params file and its content."""
     k = node.kwargs
-    assert ENTRY_MODULES[k["executable"]] == NODE_MODULES[p.kind] == p.module, (k["executable"], p.module)
+    assert ENTRY_MODULES[k["package"], k["executable"]] == NODE_MODULES[p.kind] == p.module, (k["executable"], p.module)
     assert k["name"] == _node_name(p.module)
     assert k.get("namespace") == (f"robot_{p.index}" if p.kind in ("robot", "standin") else None)
     assert k["additional_env"] == NODE_ENV
@@ -247,7 +247,8 @@ def test_robot_launch_describes_the_launchers_robot(stand_ins, tmp_path, small_c
                                  ["robot_id:=2", f"params_file:={out / 'params' / 'robot_2.yaml'}",
                                   "controller:=lpac", "dds_profile:=none"])
     k = nodes[0].kwargs
-    assert (k["executable"], k["name"], k["namespace"], k["arguments"]) == ("robot-node", "robot_node", "robot_2", [])
+    assert (k["package"], k["executable"], k["name"], k["namespace"], k["arguments"]) == \
+        ("robot_node", "robot_node", "robot_node", "robot_2", [])
     [file] = k["parameters"]
     assert Path(file).parent != out / "params"                     # the run's own file is left alone
     assert _without_run_id(read_params_file(file)) == \

@@ -278,7 +278,7 @@ def _wait_rows(out: Path, proc, rows: int, timeout_s: float = 120.0):
 def test_case1_second_launch_in_a_used_domain_is_refused_and_the_run_keeps_its_own_data(tmp_path, small_config,
                                                                                        claimed_domain):
     from robot_node.registry import make_controller
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     shm_before = _shm()
     a, b = tmp_path / "A", tmp_path / "B"
     env = ros_env.ros_environment(claimed_domain)           # as `export ROS_DOMAIN_ID=<d>` would give both

@@ -16,7 +16,7 @@ from scripts import ros_env
 from scripts.swarm import shm
 from world_sim import ros_common as rc
 from world_sim.bus_validation import BusRules
-from world_sim.episode import EpisodeSetup
+from world_sim.scenario import EpisodeSetup
 from world_sim.stepper import WorldStepper
 from world_sim.config import Config, ConfigError, config_from_flat, flatten, key_specs
 

@@ -16,7 +16,7 @@ from robot_node.controllers import decentralized_goal
 from robot_node.lpac import LpacPolicy
 from world_sim import bus_validation as bv
 from world_sim.config import load_config
-from world_sim.episode import EpisodeSetup
+from world_sim.scenario import EpisodeSetup
 from world_sim.lockstep import stamp_of_step
 from world_sim.sensing import ObservationMaps, position_to_pixel, sense
 from world_sim.world import comm_adjacency, goal_velocity, integrate

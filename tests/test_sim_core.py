@@ -11,7 +11,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from dual_coordinator.coordinator import DualCore
 from robot_node.registry import make_controller
 from world_sim.config import Config
-from world_sim.episode import Episode, EpisodeSetup
+from dual_coordinator.episode import Episode, EpisodeSetup
 from world_sim.lockstep import stamp_of_step
 from world_sim.sim_core import PUBLISHER_GRACE_S, Endpoints, SimCore, StepState
 

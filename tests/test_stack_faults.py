@@ -71,7 +71,7 @@ def _run_and_kill(out: Path, config: Path, controller: str, steps: int, extra: l
 
 def _in_process(cfg, controller="dcvt", model=None):
     from robot_node.registry import make_controller
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     return Episode(EpisodeSetup.make(cfg), make_controller(controller, cfg, model)).run()
 
 

@@ -58,7 +58,7 @@ def small_config(tmp_path_factory):
 
 def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
     from robot_node.registry import make_controller
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     shm_before = _shm()
     out = tmp_path / "dcvt"
     _launch(out, small_config, "dcvt", STEPS)
@@ -191,7 +191,7 @@ def test_plain_twist_commands_give_the_same_run(tmp_path, small_config):
     the open step, and the run still equals the in-process episode.  The run is also capped at 20 steps/s
     (--max-rate-hz), which paces it and changes nothing else."""
     from robot_node.registry import make_controller
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     shm_before = _shm()
     out = tmp_path / "twist"
     _launch(out, small_config, "dcvt", 12, extra=["--cmd-vel-type", "twist", "--max-rate-hz", "20"])
@@ -265,7 +265,7 @@ def test_killed_robot_is_marked_dead_and_the_run_goes_on(tmp_path, small_config)
 def test_exec_spawn_one_interpreter_per_node(tmp_path, small_config):
     """--spawn exec (`python -m <package>.node` per process, as on a real robot) gives the same run."""
     from robot_node.registry import make_controller
-    from world_sim.episode import Episode, EpisodeSetup
+    from dual_coordinator.episode import Episode, EpisodeSetup
     shm_before = _shm()
     out = tmp_path / "exec"
     _launch(out, small_config, "dcvt", 5, extra=["--spawn", "exec"], robots=3)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dual_coordinator.dual import weights_for_step
+from .weights_timing import weights_for_step
 
 from .bus_validation import (BusRules, Costs, Rejection, RejectionLog, check_costs, check_dual_weights,
                              check_world_info)

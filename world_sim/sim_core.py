@@ -38,7 +38,7 @@ from .bus_validation import (BusRules, Rejection, RejectionLog, check_command, c
                              check_step_window, ns)
 from .config import Config
 from .effects import LogLine
-from .episode import EpisodeSetup
+from .scenario import EpisodeSetup
 from .lockstep import Lockstep, LockstepError
 from .stepper import WorldStepper
 

@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.config)
     if not 0 <= args.robot < cfg.robots.num_robots:
         raise SystemExit(f"--robot must be in 0..{cfg.robots.num_robots - 1}, got {args.robot}")
-    from .episode import EpisodeSetup
+    from .scenario import EpisodeSetup
     start = EpisodeSetup.make(cfg).start_m[args.robot]     # where the episode places this robot
     return rc.run_node(lambda: StandinNode(cfg, args.robot, start, args.rate_hz, args.latency_s, args.pose_noise_m,
                                            args.cmd_timeout_s, args.cmd_vel_type, args.seed), ros_args)

@@ -32,7 +32,7 @@ class WorldStepper:
 
     @classmethod
     def from_setup(cls, setup) -> "WorldStepper":
-        """From an ``episode.EpisodeSetup`` (fields, starts and thresholds of the episode)."""
+        """From an ``scenario.EpisodeSetup`` (fields, starts and thresholds of the episode)."""
         return cls(setup.cfg, setup.world, setup.start_m)
 
     def advance(self, velocity_m_per_s: np.ndarray) -> None:

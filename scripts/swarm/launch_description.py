@@ -1,10 +1,11 @@
 """What the ROS 2 launch files describe, as plain data (no ``launch`` import): one source for both.
 
 ``describe(resolve(spec))`` turns the launcher's processes (``scripts/swarm/spec.py``) into the ROS
-nodes that ``launch/swarm.launch.py`` hands to ``launch_ros.actions.Node``: executable (the console
-entry point of ``pip install -e .``), node name, namespace, parameters (the process's params file,
-written by ``spec.prepare_out``, and its content), the arguments before ``--ros-args`` and the
-environment.  ``robot_node_launch`` does the same for one robot's computer (``launch/robot.launch.py``).
+nodes that ``launch/swarm.launch.py`` hands to ``launch_ros.actions.Node``: package and executable (the
+ROS package's, colcon-built: ``lib/<package>/<executable>``), node name, namespace, parameters (the
+process's params file, written by ``spec.prepare_out``, and its content), the arguments before
+``--ros-args`` and the environment. ``robot_node_launch`` does the same for one robot's computer
+(``launch/robot.launch.py``).
 The launch arguments are the launcher's flags (``LaunchSpec``), spelled ``name:=value``;
 ``spec_argv`` turns them back into the launcher's command line, so both parse and check them alike.
 
@@ -22,14 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from scripts import ros_env
-from scripts.swarm.spec import FLAGS, LaunchError, LaunchSpec, Resolved
+from scripts.swarm.spec import FLAGS, ROS_EXECUTABLES, LaunchError, LaunchSpec, Resolved
 
-# process kind -> (Python package that owns the node, console entry point, ROS node name, in robot_<i>?)
-NODES = {"world_sim": ("world_sim", "world-sim", "world_sim", False),
-         "dual_coordinator": ("dual_coordinator", "dual-coordinator", "dual_coordinator", False),
-         "robot": ("robot_node", "robot-node", "robot_node", True),
-         "standin": ("world_sim", "standin-node", "standin_driver", True),
-         "recorder": ("world_sim", "coverage-recorder", "recorder", False)}
+# process kind -> ROS node name, in robot_<i>?  (package and executable: spec.ROS_EXECUTABLES)
+NODE_NAMES = {"world_sim": ("world_sim", False), "dual_coordinator": ("dual_coordinator", False),
+              "robot": ("robot_node", True), "standin": ("standin_driver", True), "recorder": ("recorder", False)}
 # per process, as the launcher runs them (it sets these for itself, its children inherit them)
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 # launcher-only flags: a launch file always starts one process per node and never respawns
@@ -41,8 +39,8 @@ REQUIRED = ("robots", "steps", "controller", "formulation", "out")
 class NodeLaunch:
     process: str               # the launcher's process name: robot_3, world_sim, standin_1, ...
     kind: str                  # key of spec.NODE_MODULES
-    package: str               # the Python (and future ROS) package that owns the node
-    executable: str            # console entry point (pyproject.toml [project.scripts])
+    package: str               # the ROS package that owns the node (= its Python package)
+    executable: str            # lib/<package>/<executable> (console_scripts of <package>/setup.py)
     name: str                  # ROS node name
     namespace: str             # "" (root) or robot_<i>
     parameters: dict           # every ROS parameter the description sets ({} for the stand-in)
@@ -76,7 +74,8 @@ def dds_environment(dds_profile: str = "") -> dict:
 
 def _node(proc_name: str, kind: str, index: int | None, parameters: dict, params_file: str | None,
           arguments: list[str]) -> NodeLaunch:
-    package, executable, name, namespaced = NODES[kind]
+    package, executable = ROS_EXECUTABLES[kind]
+    name, namespaced = NODE_NAMES[kind]
     return NodeLaunch(proc_name, kind, package, executable, name, f"robot_{index}" if namespaced else "",
                       dict(parameters), params_file, list(arguments), dict(NODE_ENV))
 

@@ -25,6 +25,11 @@ from world_sim.config import Config, ConfigError, config_from_dict, dump_toml, f
 REPO = Path(__file__).resolve().parents[2]
 NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordinator.node",
                 "robot": "robot_node.node", "standin": "world_sim.standin_node", "recorder": "world_sim.recorder_node"}
+# process kind -> (ROS package, executable): lib/<package>/<executable> of a colcon install, what
+# `ros2 run <package> <executable>` and the launch files run (console_scripts of <package>/setup.py)
+ROS_EXECUTABLES = {"world_sim": ("world_sim", "world_sim"), "recorder": ("world_sim", "recorder"),
+                   "standin": ("world_sim", "standin_driver"), "robot": ("robot_node", "robot_node"),
+                   "dual_coordinator": ("dual_coordinator", "dual_coordinator")}
 # What an earlier run leaves in its folder: removed by --overwrite (other files are left alone).
 RUN_FILES = ("episode.csv", "episode.json", "episode_exact.jsonl", "episode.png", "config.toml", "pids.json",
              "dual_state.json", "*_summary.json", "robot_*.trace.jsonl")
@@ -48,6 +53,8 @@ _OPTIONS = [
     ("model", "--model", dict(default=None, help="LPAC checkpoint (default: robot_node/models/lpac_cpu.pt)")),
     ("spawn", "--spawn", dict(default="fork", choices=("fork", "exec"),
                               help="fork: nodes forked from one pre-imported server; exec: python -m per node")),
+    ("ros_prefix", "--ros-prefix", dict(default="", help="exec spawn: run each node's ROS executable "
+                                        "(lib/<package>/<executable>) from this colcon install, sourced first")),
     ("realtime", "--realtime", dict(action="store_true", help="world_sim steps at a fixed rate (not lockstep)")),
     ("rate_hz", "--rate-hz", dict(type=float, default=None, help="real-time rate")),
     ("max_rate_hz", "--max-rate-hz", dict(type=float, default=None, help="lockstep: step no faster than this")),
@@ -103,6 +110,7 @@ class LaunchSpec:
     seed: int | None = None
     model: str | None = None
     spawn: str = "fork"
+    ros_prefix: str = ""
     realtime: bool = False
     rate_hz: float | None = None
     max_rate_hz: float | None = None
@@ -164,10 +172,14 @@ class Process:
     argv: list[str]            # after `python -m <module>` (or main(argv) in the fork server)
     params: dict               # the params file's content ({} for the stand-in: it keeps its flags)
     netns: str | None = None   # network namespace to start it in (--netns), None: the launcher's
+    executable: str | None = None   # --ros-prefix: the installed ROS executable, run instead of python -m
 
     @property
     def module(self) -> str:
         return NODE_MODULES[self.kind]
+
+    def command(self, python: str) -> list[str]:
+        return ([self.executable] if self.executable else [python, "-m", self.module]) + self.argv
 
 
 @dataclass(frozen=True)
@@ -227,6 +239,8 @@ def _check_launcher_options(spec: LaunchSpec) -> None:
         _fail("--peers" if spec.peers else "--netns", "only with --network lan")
     if spec.netns and spec.spawn != "exec":
         _fail("--netns", "needs --spawn exec (a forked process cannot change its network namespace)")
+    if spec.ros_prefix and spec.spawn != "exec":
+        _fail("--ros-prefix", "needs --spawn exec (the fork server runs the modules it imported itself)")
     if spec.respawn_max < 0:
         _fail("--respawn-max", f"must be >= 0, got {spec.respawn_max}")
     for name, lo_open in (("standin_latency_s", False), ("standin_noise_m", False), ("standin_cmd_timeout_s", True)):
@@ -303,7 +317,32 @@ def resolve(spec: LaunchSpec, launcher_pid: int | None = None) -> Resolved:
         if unknown:
             _fail("--netns", f"no such process: {', '.join(unknown)}")
         procs = [dataclasses.replace(p, netns=hosts.get(p.name)) for p in procs]
+    if spec.ros_prefix:
+        procs = [dataclasses.replace(p, executable=ros_executable(spec.ros_prefix, p.kind)) for p in procs]
     return Resolved(spec, cfg, out, model, procs)
+
+
+def ros_executable(prefix: str, kind: str, environ: dict | None = None) -> str:
+    """A node kind's executable in a colcon install (isolated PREFIX/<pkg>/lib/<pkg>/<exe>, or merged
+    PREFIX/lib/<pkg>/<exe>), checked to exist and to be on the sourced environment's AMENT_PREFIX_PATH
+    (without `source PREFIX/setup.bash` it would import nothing of the install)."""
+    package, exe = ROS_EXECUTABLES[kind]
+    root = Path(prefix).absolute()
+    if not (root / "setup.bash").is_file():
+        _fail("--ros-prefix", f"'{root}' is not a colcon install (no setup.bash)")
+    for pkg_prefix in (root / package, root):
+        path = pkg_prefix / "lib" / package / exe
+        if path.is_file():
+            break
+    else:
+        _fail("--ros-prefix", f"no executable {exe} of package {package} under '{root}' (colcon build it)")
+    if not os.access(path, os.X_OK):
+        _fail("--ros-prefix", f"'{path}' is not executable")
+    sourced = [Path(p).absolute() for p in (os.environ if environ is None else environ)
+               .get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if pkg_prefix not in sourced:
+        _fail("--ros-prefix", f"'{pkg_prefix}' is not on AMENT_PREFIX_PATH: source '{root / 'setup.bash'}' first")
+    return str(path)
 
 
 def prepare_out(r: Resolved) -> None:

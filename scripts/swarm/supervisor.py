@@ -45,12 +45,13 @@ class Child:
 
 
 def exec_child(proc: Process, log: Path, env: dict) -> Child:
-    """``python -m <module> <argv>``: one interpreter per node (what a real robot runs); in its network
-    namespace through ``ip netns exec`` (which execs: the PID is the node's own) when it has one."""
+    """``python -m <module> <argv>`` (or the installed ROS executable, --ros-prefix): one interpreter per
+    node (what a real robot runs); in its network namespace through ``ip netns exec`` (which execs: the
+    PID is the node's own) when it has one."""
     from world_sim.ros_common import set_parent_death_signal
     prefix = ["ip", "netns", "exec", proc.netns] if proc.netns else []
     with open(log, "w") as f:
-        p = subprocess.Popen(prefix + [sys.executable, "-m", proc.module] + proc.argv, cwd=str(REPO), env=env, stdout=f,
+        p = subprocess.Popen(prefix + proc.command(sys.executable), cwd=str(REPO), env=env, stdout=f,
                              stderr=subprocess.STDOUT, preexec_fn=set_parent_death_signal)
     return Child(proc, p.pid, log, popen=p)
 

@@ -1,5 +1,8 @@
 """In-process episode: world, sensing, a controller and the primal-dual coordinator, no ROS.
 
+It lives in dual_coordinator because it is the primal-dual outer loop run in one process and needs
+both packages: world_sim (which every node depends on) and the dual's algorithm.
+
 This is the reference loop that the ROS stack reproduces in lockstep mode:
   state 0: robots sense, the world scores J(0) and fixes J_ref = mean_m J_m(0);
   step t = 0 .. S-1: the controller acts under lambda(t); the world integrates; robots sense;
@@ -14,12 +17,13 @@ from typing import Callable
 
 import numpy as np
 
-from dual_coordinator.coordinator import DualFeed
-from dual_coordinator.dual import DualState, sample_thresholds
-from .config import Config
-from .sensing import ObservationMaps
-from .stepper import WorldStepper
-from .world import SwarmView, World, comm_adjacency, initial_positions
+from world_sim.scenario import EpisodeSetup  # noqa: F401 - callers take both from here
+from world_sim.sensing import ObservationMaps
+from world_sim.stepper import WorldStepper
+from world_sim.world import SwarmView, comm_adjacency
+
+from .coordinator import DualFeed
+from .dual import DualState
 
 
 @dataclass
@@ -32,27 +36,6 @@ class StepRecord:
     @property
     def max_cost(self) -> float:
         return float(self.costs.max())
-
-
-@dataclass
-class EpisodeSetup:
-    """Everything that makes two controllers' runs comparable: same fields, starts and thresholds."""
-    cfg: Config
-    world: World
-    start_m: np.ndarray
-    thresholds: np.ndarray | None = None
-
-    @classmethod
-    def make(cls, cfg: Config, seed: int | None = None, formulation: str | None = None) -> "EpisodeSetup":
-        seed = cfg.episode.seed if seed is None else seed
-        rng = np.random.default_rng(seed)
-        world = World.generate(cfg, int(rng.integers(2**63)))
-        start = initial_positions(cfg, rng)
-        thresholds = None
-        if (formulation or cfg.dual.formulation) == "constrained":
-            n = cfg.fields.num_fields - (1 if cfg.dual.objective_field else 0)
-            thresholds = sample_thresholds(rng, n, cfg.dual.constraint_mu, cfg.dual.constraint_std)
-        return cls(cfg, world, start, thresholds)
 
 
 @dataclass
