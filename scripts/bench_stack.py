@@ -12,6 +12,12 @@ the same config: the cost of a step does not depend on the weights) and reports:
   memory        RSS and PSS per robot process (median), world_sim and dual_coordinator (MiB)
   degree        mean number of in-range neighbours (how much GNN traffic there is)
 Writes OUT/bench.md and OUT/bench.json; the last line is key=value.
+
+    python scripts/bench_stack.py --robots 16 --compare-viz --repeats 3 --out runs/bench_viz
+
+--compare-viz runs each N with world_sim's /viz topics off and on (--viz-rate-hz, default 1 Hz),
+alternating off/on --repeats times in the same call, and reports the median steps/s of each and their
+ratio (on / off; 1.0 = no cost): viz_ratio_<N> on the last line.
 """
 from __future__ import annotations
 
@@ -46,11 +52,11 @@ def _traces(out: Path, n: int):
     return np.array(rounds), np.array(beacons), np.array(degrees)
 
 
-def bench_one(n: int, args, model: str | None) -> dict:
-    out = Path(args.out) / f"n{n}"
+def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "") -> dict:
+    out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
     spec = LaunchSpec(n, args.steps, "lpac", "fair", str(out), overwrite=True, config=args.config, model=model,
-                      spawn=args.spawn, no_progress=True, gnn=args.gnn)
+                      spawn=args.spawn, no_progress=True, gnn=args.gnn, viz_rate_hz=viz_rate_hz)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
     r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
@@ -81,6 +87,16 @@ def bench_one(n: int, args, model: str | None) -> dict:
     return row
 
 
+def compare_viz(n: int, args, model: str) -> dict:
+    """Alternate viz off / on, so drift in the machine's load hits both alike."""
+    off, on = [], []
+    for k in range(args.repeats):
+        off.append(bench_one(n, args, model, 0.0, f"_viz_off_{k}")["steps_per_s"])
+        on.append(bench_one(n, args, model, args.viz_rate_hz, f"_viz_on_{k}")["steps_per_s"])
+    return {"robots": n, "off": off, "on": on, "off_median": float(np.median(off)),
+            "on_median": float(np.median(on)), "ratio": float(np.median(on) / np.median(off))}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robots", default="8,16,32")
@@ -90,7 +106,12 @@ def main():
     ap.add_argument("--gnn", default="exact", choices=("exact", "delayed"),
                     help="exact: the paper's L x K rounds per step (the target); delayed: one packet per step")
     ap.add_argument("--out", default="runs/bench_stack")
+    ap.add_argument("--compare-viz", action="store_true", help="each N with the /viz topics off and on")
+    ap.add_argument("--viz-rate-hz", type=float, default=1.0, help="--compare-viz: the rate when on")
+    ap.add_argument("--repeats", type=int, default=2, help="--compare-viz: off/on pairs per N")
     args = ap.parse_args()
+    if args.compare_viz and (args.repeats < 1 or not args.viz_rate_hz > 0):
+        raise SystemExit("bench_stack: --repeats must be >= 1 and --viz-rate-hz > 0")
     sizes = [int(x) for x in args.robots.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -111,8 +132,21 @@ def main():
             torch.manual_seed(0)
             model = str(out / "random_lpac.pt")
             LpacPolicy.new(cfg).save(model)
+        if args.compare_viz:
+            rows.append(compare_viz(n, args, model))
+            continue
         rows.append(bench_one(n, args, model))
         rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+    if args.compare_viz:
+        (out / "bench_viz.json").write_text(json.dumps(rows, indent=2))
+        print("| robots | steps/s viz off (runs) | steps/s viz on (runs) | on / off |\n|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['robots']} | {r['off_median']:.2f} ({', '.join(f'{v:.2f}' for v in r['off'])}) | "
+                  f"{r['on_median']:.2f} ({', '.join(f'{v:.2f}' for v in r['on'])}) | {r['ratio']:.3f} |")
+        print(f"viz_rate_hz={args.viz_rate_hz} gnn={args.gnn} " + " ".join(
+            f"steps_per_s_off_{r['robots']}={r['off_median']:.2f} steps_per_s_on_{r['robots']}={r['on_median']:.2f} "
+            f"viz_ratio_{r['robots']}={r['ratio']:.3f}" for r in rows))
+        return
     (out / "bench.json").write_text(json.dumps(rows, indent=2))
     lines = ["| robots | steps/s | round median (ms) | round p99 (ms) | beacon median (ms) | mean degree | "
              "discovery (s) | CPU per step: world_sim / robot (ms) | cores busy | robot RSS / PSS (MiB) | "

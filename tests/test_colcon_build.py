@@ -45,8 +45,10 @@ def _colcon_build(src: Path, ws: Path) -> Path:
            "--event-handlers", "console_direct-",
            "--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF"]
     r = subprocess.run(cmd, cwd=ws, env=env, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, f"colcon build failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
-    assert "4 packages finished" in r.stdout, r.stdout[-2000:]
+    logs = "".join(f"--- {f}\n{f.read_text()[-3000:]}" for f in sorted((ws / "log").glob("latest_build/*/stderr.log")))
+    assert r.returncode == 0, f"colcon build failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}\n{logs}"
+    for package in ("coverage_interfaces", "world_sim", "dual_coordinator", "robot_node"):
+        assert f"Finished <<< {package}" in r.stdout, r.stdout[-2000:]
     return ws / "install"
 
 

@@ -22,7 +22,8 @@ OURS = set(PACKAGES) | {"scripts"}
 KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "torch": "python3-torch", "yaml": "python3-yaml",
         "matplotlib": "python3-matplotlib", "rclpy": "rclpy", "rcl_interfaces": "rcl_interfaces",
         "geometry_msgs": "geometry_msgs", "rosgraph_msgs": "rosgraph_msgs", "std_msgs": "std_msgs",
-        "coverage_interfaces": "coverage_interfaces"}
+        "coverage_interfaces": "coverage_interfaces", "nav_msgs": "nav_msgs",
+        "visualization_msgs": "visualization_msgs", "builtin_interfaces": "builtin_interfaces"}
 
 
 def _imports(package: str) -> set[str]:

@@ -140,6 +140,10 @@ class RuntimeConfig:
                                    lo=0.0, lo_open=True, hi=86400.0)
     run_id: int = _f(0, "choice: the launch's random run identity; 0 = bound at the first valid WorldInfo",
                      lo=0, hi=2**63 - 1)
+    viz_rate_hz: float = _f(1.0, "choice: world_sim's latched RViz/Foxglove topics (/viz/*) at most this often; "
+                            "0 = none", lo=0.0, hi=100.0)
+    viz_cell_m: float = _f(8.0, "choice: cell side of the /viz OccupancyGrids (1024 m world: 128 x 128 cells)",
+                           lo=0.0, lo_open=True, hi=1e6)
 
     def __post_init__(self):
         bad = [i for i in self.external_robots if not (isinstance(i, int) and not isinstance(i, bool)) or i < 0]

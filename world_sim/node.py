@@ -5,7 +5,8 @@ revival, input validation), whose step is ``stepper.WorldStepper``, the in-proce
 
 Per step t it publishes, in this order: /clock (t * dt), /world/tick (step, live robots),
 /<ns>/pose (PoseStamped, frame "world", metres), /<ns>/observation (FieldObservation), then
-/coverage/costs (CoverageCosts, J_m / J_ref over the live robots).  It takes /<ns>/cmd_vel
+/coverage/costs (CoverageCosts, J_m / J_ref over the live robots); at most runtime.viz_rate_hz the
+latched /viz topics for RViz and Foxglove (``viz_publisher.py``).  It takes /<ns>/cmd_vel
 (TwistStamped whose stamp is the simulation time of the step the command answers; plain Twist
 with runtime.cmd_vel_type = twist), /swarm/status, and for external robots /<ns>/pose.
 Every coverage message it publishes carries the run id (runtime.run_id; a random one when 0, i.e.
@@ -87,6 +88,10 @@ class WorldSimNode(Node):
         if not rt.lockstep:
             self.create_timer(1.0 / rt.rate_hz, self._wire(lambda: core.on_rate_timer(time.monotonic())),
                               clock=rc.steady_clock())
+        self.viz = None
+        if rt.viz_rate_hz > 0:
+            from .viz_publisher import VizPublisher
+            self.viz = VizPublisher(self, cfg, core.setup.world.fields, core.rules, core.rejections, self._wire)
 
     # -- wiring --------------------------------------------------------------------------------------
     def _wire(self, fn):
@@ -153,6 +158,8 @@ class WorldSimNode(Node):
         c.header.stamp = clock.clock
         self.write_summary()           # before the row goes out: the launcher finds it with the last row
         self.pub_costs.publish(c)
+        if self.viz is not None:
+            self.viz.on_state(s)
         if s.last:
             self.get_logger().info(f"episode done: {s.step} steps")
 

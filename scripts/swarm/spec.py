@@ -79,6 +79,8 @@ _OPTIONS = [
     ("standin_latency_s", "--standin-latency-s", dict(type=float, default=0.05)),
     ("standin_noise_m", "--standin-noise-m", dict(type=float, default=0.0)),
     ("standin_cmd_timeout_s", "--standin-cmd-timeout-s", dict(type=float, default=1.0)),
+    ("viz_rate_hz", "--viz-rate-hz", dict(type=float, default=None,
+                                          help="world_sim's /viz topics (RViz, Foxglove) at most this often; 0 = off")),
     ("network", "--network", dict(default="loopback", choices=("loopback", "lan"),
                                   help="loopback: this host only (default); lan: the LAN profile on --peers")),
     ("peers", "--peers", dict(default="", help="lan: peer addresses or subnets, e.g. 10.77.0.1,10.77.0.2 or "
@@ -94,7 +96,7 @@ OVERRIDES = {"robots": "robots.num_robots", "steps": "episode.num_steps", "formu
              "start_timeout_s": "runtime.start_timeout_s", "gnn": "runtime.gnn_mode",
              "packet_timeout_s": "runtime.packet_timeout_s", "gnn_loss": "runtime.gnn_loss",
              "loss_seed": "runtime.loss_seed", "dual_wait_s": "runtime.dual_wait_s",
-             "external_timeout_s": "runtime.external_timeout_s"}
+             "external_timeout_s": "runtime.external_timeout_s", "viz_rate_hz": "runtime.viz_rate_hz"}
 QUARTER_OF_STEP_TIMEOUT = ("round_timeout_s", "packet_timeout_s", "dual_wait_s")
 
 
@@ -132,6 +134,7 @@ class LaunchSpec:
     standin_latency_s: float = 0.05
     standin_noise_m: float = 0.0
     standin_cmd_timeout_s: float = 1.0
+    viz_rate_hz: float | None = None
     network: str = "loopback"
     peers: str = ""
     netns: str = ""
