@@ -9,6 +9,10 @@ params file per node (params/<process>.yaml, with this launch's random run id) a
   episode.csv / episode.json  per step: normalised costs, max cost, lambda, positions (the recorder
                               node, world_sim/recorder_node.py; validated input only); episode.png at the end
   episode_exact.jsonl         the same rows at full float64 precision, each with the run id
+  world.png                   state 0 (fields, cells, graph, robots) before the nodes run, drawn from
+                              config.toml by scripts/render.py --start in a process of its own at nice 19;
+                              at the end the start and final states side by side (trajectories)
+  episode.mp4 / episode.gif   --animate: at the end, the map beside the cost curves (gif without ffmpeg)
   logs/<process>.log          one log per process
   robot_<i>.trace.jsonl       per robot and step: neighbours, subscriptions, dropped packets, timings
   launch_summary.json         rewritten as rows come (rows written, last step, heartbeat, rejected
@@ -35,13 +39,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import json  # noqa: E402
 import signal  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from scripts import ros_env  # noqa: E402
 from scripts.swarm import domain, shm  # noqa: E402
-from scripts.swarm.spec import LaunchError, LaunchSpec, Resolved, prepare_out, resolve  # noqa: E402
+from scripts.swarm.spec import REPO, LaunchError, LaunchSpec, Resolved, prepare_out, resolve  # noqa: E402
 from scripts.swarm.supervisor import Supervisor, cpu_s, memory_kib, teardown_hung  # noqa: E402
 from world_sim.atomic_file import write_json_atomic  # noqa: E402
 from world_sim.recorder import merge_summary  # noqa: E402
@@ -217,6 +222,47 @@ class Run:
         su["shm_left"] = sorted(shm.unmapped_new(shm_before))
 
 
+class StartPicture:
+    """OUT/world.png of state 0 from OUT/config.toml (``scripts/render.py --start``), beside the nodes'
+    start-up: in a process of its own (the forked nodes share the launcher's memory, so the fields and
+    matplotlib stay out of it) at nice 19, so it never takes CPU from a node.  Stopped by PID."""
+
+    def __init__(self, out: Path):
+        from world_sim.ros_common import set_parent_death_signal
+
+        def lowest_priority_child():
+            os.nice(19)
+            set_parent_death_signal()
+        self.log = out / "logs" / "render.log"
+        with open(self.log, "w") as f:
+            self.popen = subprocess.Popen([sys.executable, "-m", "scripts.render", str(out), "--start", "--no-progress"],
+                                          cwd=str(REPO), stdout=f, stderr=subprocess.STDOUT,
+                                          preexec_fn=lowest_priority_child)
+
+    def record(self) -> dict:
+        return {"pid": self.popen.pid, "returncode": self.popen.poll()}
+
+    def wait(self, timeout_s: float = 300.0) -> dict:
+        try:
+            self.popen.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.stop()
+        return self.record()
+
+    def stop(self) -> None:
+        for sig, wait_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 10.0)):
+            if self.popen.poll() is not None:
+                return
+            try:
+                os.kill(self.popen.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                self.popen.wait(wait_s)
+            except subprocess.TimeoutExpired:
+                pass
+
+
 def launch(spec: LaunchSpec) -> dict:
     """Run one episode of the stack; returns the summary (also written to OUT/launch_summary.json)."""
     t_launch = time.monotonic()
@@ -224,7 +270,8 @@ def launch(spec: LaunchSpec) -> dict:
     env = environment()
     shm_before = shm.snapshot()
     claim = domain.claim(env)
-    run = None
+    run = picture = None
+    done = False
     try:
         others = domain.check_empty(env)
         if others:
@@ -236,6 +283,7 @@ def launch(spec: LaunchSpec) -> dict:
         write_summary(r.out, run.summary)      # the domain: what topic tools need to inspect the swarm
         print(f"launch_swarm: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} run id {r.run_id} (inspect: ROS_DOMAIN_ID="
               f"{env['ROS_DOMAIN_ID']} python scripts/topics.py list)", file=sys.stderr, flush=True)
+        picture = StartPicture(r.out)
         try:
             run.start()
             run.episode()
@@ -251,15 +299,31 @@ def launch(spec: LaunchSpec) -> dict:
             run.teardown(shm_before)
             run.summary["launcher_wall_s"] = time.monotonic() - t_launch
             write_summary(r.out, run.summary)
+        done = True
     finally:
+        if picture is not None and not done:   # failed or interrupted: it stops too
+            picture.stop()
+            run.summary["start_picture"] = picture.record()
+            write_summary(r.out, run.summary)
         if run is None:                        # refused: the probe's segments, if it had to be killed
             shm.clean(shm_before)
         claim.release()
+    from scripts.render import render_folder
+    from world_sim.render import RenderError
     from world_sim.run_log import plot_run
     s = run.summary
     s["plot"] = str(plot_run(r.out / "episode.csv", r.out / "episode.png", f"ROS stack: {spec.controller}, "
                              f"{spec.formulation} coverage, N={spec.robots}, seed {r.cfg.episode.seed}"))
     s["csv"] = str(r.out / "episode.csv")
+    s["start_picture"] = picture.wait()        # before world.png is drawn again
+    if s["start_picture"]["returncode"] != 0:
+        print(f"launch_swarm: warning: the start picture failed (exit {s['start_picture']['returncode']}); see "
+              f"{picture.log}", file=sys.stderr, flush=True)
+    try:
+        drawn = render_folder(r.out, animate=spec.animate, progress=not spec.no_progress)
+        s |= {k: drawn[k] for k in ("world", "animation", "frames") if k in drawn}
+    except RenderError as exc:
+        raise LaunchError(f"drawing the run: {exc}") from None
     write_summary(r.out, s)
     return s
 
@@ -283,8 +347,8 @@ def main(argv: list[str] | None = None) -> int:
         for sig, handler in old.items():
             signal.signal(sig, handler)
     keys = ("robots", "steps", "controller", "formulation", "discovery_s", "steps_per_s", "final_max_cost", "csv",
-            "plot")
-    print(" ".join(f"{k}={round(s[k], 3) if isinstance(s[k], float) else s[k]}" for k in keys))
+            "plot", "world", "animation")
+    print(" ".join(f"{k}={round(s[k], 3) if isinstance(s[k], float) else s[k]}" for k in keys if k in s))
     return 0
 
 

@@ -30,8 +30,8 @@ NODE_NAMES = {"world_sim": ("world_sim", False), "dual_coordinator": ("dual_coor
               "robot": ("robot_node", True), "standin": ("standin_driver", True), "recorder": ("recorder", False)}
 # per process, as the launcher runs them (it sets these for itself, its children inherit them)
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-# launcher-only flags: a launch file always starts one process per node and never respawns
-LAUNCHER_ONLY = ("spawn", "no_progress", "respawn", "respawn_max")
+# launcher-only flags: a launch file always starts one process per node, never respawns and draws nothing
+LAUNCHER_ONLY = ("spawn", "no_progress", "respawn", "respawn_max", "animate")
 REQUIRED = ("robots", "steps", "controller", "formulation", "out")
 
 

@@ -32,7 +32,8 @@ ROS_EXECUTABLES = {"world_sim": ("world_sim", "world_sim"), "recorder": ("world_
                    "dual_coordinator": ("dual_coordinator", "dual_coordinator")}
 # What an earlier run leaves in its folder: removed by --overwrite (other files are left alone).
 RUN_FILES = ("episode.csv", "episode.json", "episode_exact.jsonl", "episode.png", "config.toml", "pids.json",
-             "dual_state.json", "*_summary.json", "robot_*.trace.jsonl")
+             "dual_state.json", "*_summary.json", "robot_*.trace.jsonl", "world.png", "episode.mp4", "episode.gif",
+             ".world.tmp.png", ".episode.tmp.*")
 RUN_DIRS = ("logs", "params", "dds")
 
 
@@ -63,6 +64,8 @@ _OPTIONS = [
     ("start_timeout_s", "--start-timeout-s", dict(type=float, default=None, help="give up without step 0 by then")),
     ("trace_inputs", "--trace-inputs", dict(action="store_true", help="robots log their LPAC inputs (tests)")),
     ("no_progress", "--no-progress", dict(action="store_true")),
+    ("animate", "--animate", dict(action="store_true", help="at the end also write episode.mp4 (ffmpeg) or "
+                                  "episode.gif: the map beside the cost curves (scripts/render.py)")),
     ("gnn", "--gnn", dict(default=None, choices=("exact", "delayed"), help="exact: L x K rounds per step; "
                           "delayed: one packet of last step's hop values per step")),
     ("packet_timeout_s", "--packet-timeout-s", dict(type=float, default=None,
@@ -121,6 +124,7 @@ class LaunchSpec:
     start_timeout_s: float | None = None
     trace_inputs: bool = False
     no_progress: bool = False
+    animate: bool = False
     gnn: str | None = None
     packet_timeout_s: float | None = None
     gnn_loss: float | None = None
