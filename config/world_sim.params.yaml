@@ -57,4 +57,5 @@
       # external_robots: [3]    # robots whose pose comes from a real driver on /<ns>/pose; leave it
       #                         # out for none (an empty list has no type in a params file)
       external_timeout_s: 2.0
+      record: false             # true: step 0 waits for the bag recorder (launch_swarm.py --record)
       run_id: 0                 # 0 = draw a random run id and announce it on /world/info

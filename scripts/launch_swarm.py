@@ -1,4 +1,5 @@
-"""Launch the ROS 2 coverage stack: world_sim, dual_coordinator, N robot_node processes and the recorder.
+"""Launch the ROS 2 coverage stack: world_sim, dual_coordinator, N robot_node processes and the recorder
+(with --record also the bag recorder: every topic of the run into OUT/bag/, a rosbag2 with MCAP storage).
 
     python scripts/launch_swarm.py --robots 8 --steps 100 --controller dcvt --formulation fair --out runs/swarm
 
@@ -18,6 +19,8 @@ params file per node (params/<process>.yaml, with this launch's random run id) a
   launch_summary.json         rewritten as rows come (rows written, last step, heartbeat, rejected
                               input, foreign publishers); at the end discovery time, steps/s, memory
   pids.json                   every process started, by name
+  bag/, bag_summary.json      --record: the rosbag2 (metadata.yaml, bag.mcap) and what it holds and dropped;
+                              scripts/replay.py rebuilds the episode files from it
 A non-empty OUT is refused unless --overwrite is given.  Every process is stopped by PID (SIGTERM,
 wait, SIGKILL) on success, failure or Ctrl-C, and only this run's unmapped shared memory is removed.
 
@@ -49,6 +52,7 @@ from scripts.swarm import domain, shm  # noqa: E402
 from scripts.swarm.spec import REPO, LaunchError, LaunchSpec, Resolved, prepare_out, resolve  # noqa: E402
 from scripts.swarm.supervisor import Supervisor, cpu_s, memory_kib, teardown_hung  # noqa: E402
 from world_sim.atomic_file import write_json_atomic  # noqa: E402
+from world_sim.bag import merge_summary as merge_bag_summary  # noqa: E402
 from world_sim.recorder import merge_summary  # noqa: E402
 
 
@@ -139,13 +143,13 @@ class Run:
         self.t_spawn = t0
 
     def watch_children(self, rows: int) -> None:
-        """Respawn or report dead robots / dual coordinator; a dead world_sim or recorder ends the run."""
+        """Respawn or report dead robots / dual coordinator; a dead world_sim, recorder or bag recorder ends the run."""
         s, sup = self.spec, self.sup
         step = max(rows - 1, 0)
         for k, c in enumerate(sup.children):
             if c.poll() is None:
                 continue
-            if c.proc.kind in ("world_sim", "recorder") or (c.proc.kind == "dual_coordinator" and not s.respawn):
+            if c.proc.kind in ("world_sim", "recorder", "bag") or (c.proc.kind == "dual_coordinator" and not s.respawn):
                 raise LaunchError(f"{c.name} (pid {c.pid}) exited with code {c.returncode} at step {step}; "
                                   f"see {c.log}")
             done = len(self.summary["respawned"].get(c.name, []))
@@ -211,8 +215,11 @@ class Run:
         su = self.summary
         if self.bar is not None:
             self.bar.close()
-        exits = self.sup.stop() if self.sup is not None else {}
+        exits = self.sup.stop(last=("bag",)) if self.sup is not None else {}   # the bag hears everyone's last
         self.poll_recorder()                       # its final summary, written at its exit
+        bag = _read_json(self.out / "bag_summary.json")
+        if bag is not None and bag.get("run_id") == self.r.run_id:
+            merge_bag_summary(su, bag)
         su["exits"] = exits
         su["killed"] = [n for n, e in exits.items() if e["killed"]]
         su["teardown_hung"] = [c.name for c in (self.sup.children if self.sup else []) if c.returncode not in

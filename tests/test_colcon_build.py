@@ -1,4 +1,5 @@
-"""colcon builds the ROS packages; their installed executables run an episode equal to the in-repo run.
+"""colcon builds the ROS packages; their installed executables run an episode equal to the in-repo run
+(recorded with --record by the installed bag recorder).
 
 A copy of the four packages' tracked files (msgs_spec, world_sim, dual_coordinator, robot_node and the
 config/ files they install) is built with the pinned colcon (``pip install -e .[build]``) into a
@@ -91,6 +92,7 @@ def test_colcon_built_executables_run_the_in_repo_episode(tmp_path):
     for package in ("world_sim", "dual_coordinator", "robot_node"):
         assert (prefix / package / "share" / package / "config" / f"{package}.params.yaml").is_file()
     assert (prefix / "world_sim" / "share" / "world_sim" / "config" / "fastdds_loopback.xml").is_file()
+    assert (prefix / "world_sim" / "share" / "world_sim" / "config" / "fastdds_loopback_bag.xml").is_file()
     site = prefix / "robot_node" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     shipped = site / "robot_node" / "models" / "lpac_cpu.pt"
     assert shipped.read_bytes() == (REPO / "robot_node" / "models" / "lpac_cpu.pt").read_bytes()
@@ -107,9 +109,12 @@ def test_colcon_built_executables_run_the_in_repo_episode(tmp_path):
     assert all(f.startswith(str(prefix)) for f in files), files
 
     shm_before = _shm()
-    installed = _launch(tmp_path / "installed", sourced, ["--ros-prefix", str(prefix)])
-    _check_hygiene(tmp_path / "installed", shm_before, robots=ROBOTS)
+    # recorded too: the installed bag recorder finds the installed interfaces' .msg files
+    installed = _launch(tmp_path / "installed", sourced, ["--ros-prefix", str(prefix), "--record"])
+    _check_hygiene(tmp_path / "installed", shm_before, robots=ROBOTS, processes=ROBOTS + 3)
     assert installed["stop_reason"] == "completed" and not installed["dead_robots"], installed
+    bag = installed["bag"]
+    assert bag["closed"] and bag["dropped"] == {} and bag["type_hash_mismatch"] == {} and bag["missing_topics"] == []
     for name, exe in installed["executables"].items():
         kind = "robot" if name.startswith("robot_") else name
         package, executable = ROS_EXECUTABLES[kind]

@@ -180,6 +180,7 @@ def _assert_same_node(node: Node, p, run_id=None):
 
 SPECS = {
     "3 robots dcvt": ["robots:=3", "steps:=12", "controller:=dcvt", "formulation:=fair", "seed:=4"],
+    "2 robots dcvt, recorded": ["robots:=2", "steps:=5", "controller:=dcvt", "formulation:=fair", "record:=true"],
     "4 robots lpac, external 1": ["robots:=4", "steps:=9", "controller:=lpac", "formulation:=constrained",
                                   "external:=1", "realtime:=true", "rate_hz:=2", "gnn:=delayed",
                                   "step_timeout_s:=6.5", "trace_inputs:=false"],
@@ -212,6 +213,7 @@ def test_swarm_launch_describes_the_launchers_processes(case, stand_ins, tmp_pat
     assert (out / "config.toml").is_file()
     kinds = [p.kind for p in r.processes]
     assert kinds.count("robot") == int(args[0].split(":=")[1]) and kinds.count("standin") == ("external:=1" in args)
+    assert kinds.count("bag") == ("record:=true" in args)          # the bag recorder: a node of the launch too
     # the launcher's DDS environment (less the domain, which the launcher claims and the shell gives here)
     expected = ros_env.ros_environment(domain_id=7, base={})
     del expected["ROS_DOMAIN_ID"]

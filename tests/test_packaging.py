@@ -18,7 +18,8 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 DIST = PYPROJECT["project"]["name"]
 SCRIPTS = PYPROJECT["project"]["scripts"]
 NODES = {"world-sim": "world_sim.node", "robot-node": "robot_node.node", "dual-coordinator": "dual_coordinator.node",
-         "coverage-recorder": "world_sim.recorder_node", "standin-node": "world_sim.standin_node"}
+         "coverage-recorder": "world_sim.recorder_node", "standin-node": "world_sim.standin_node",
+         "coverage-bag-recorder": "world_sim.bag_node"}
 
 
 def _requirements():

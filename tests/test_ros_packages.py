@@ -23,7 +23,8 @@ KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "torch": "python3-to
         "matplotlib": "python3-matplotlib", "rclpy": "rclpy", "rcl_interfaces": "rcl_interfaces",
         "geometry_msgs": "geometry_msgs", "rosgraph_msgs": "rosgraph_msgs", "std_msgs": "std_msgs",
         "coverage_interfaces": "coverage_interfaces", "nav_msgs": "nav_msgs",
-        "visualization_msgs": "visualization_msgs", "builtin_interfaces": "builtin_interfaces"}
+        "visualization_msgs": "visualization_msgs", "builtin_interfaces": "builtin_interfaces",
+        "rosbags": "python3-rosbags-pip"}
 
 
 def _imports(package: str) -> set[str]:

@@ -144,6 +144,10 @@ class RuntimeConfig:
                             "0 = none", lo=0.0, hi=100.0)
     viz_cell_m: float = _f(8.0, "choice: cell side of the /viz OccupancyGrids (1024 m world: 128 x 128 cells)",
                            lo=0.0, lo_open=True, hi=1e6)
+    record: bool = _f(False, "choice: a bag recorder writes every topic of the run to a rosbag2 (MCAP); world_sim "
+                      "waits for it before step 0")
+    record_max_mib: float = _f(4096.0, "choice: the bag stops growing past this size (later messages are "
+                               "counted as bag_full)", lo=0.0, lo_open=True)
 
     def __post_init__(self):
         bad = [i for i in self.external_robots if not (isinstance(i, int) and not isinstance(i, bool)) or i < 0]

@@ -36,6 +36,7 @@ from .effects import LogLine
 from .sim_core import Endpoints, SimCore, StepState
 
 TIMER_S = 0.05                 # start-up, deadlines, held statuses
+BAG_NODE = "bag_recorder"     # world_sim/bag.py NODE_NAME (that module loads rosbags)
 # The node's own parameters (besides every config key): {name: (default, description)}.
 OPTIONS = {"run_dir": ("", "run folder for world_sim_summary.json ('' = none)")}
 
@@ -120,7 +121,10 @@ class WorldSimNode(Node):
         if not core.started:
             ends = Endpoints([s.get_publisher_count() for s in self.sub_cmd],
                              [p.get_subscription_count() for p in self.pub_pose if p is not None],
-                             [p.get_subscription_count() for p in self.pub_obs], self.pub_tick.get_subscription_count())
+                             [p.get_subscription_count() for p in self.pub_obs], self.pub_tick.get_subscription_count(),
+                             self.cfg.runtime.record and any(
+                                 (i.node_namespace, i.node_name) == ("/", BAG_NODE)
+                                 for i in self.get_subscriptions_info_by_topic(rc.TICK)))
         return core.on_timer(time.monotonic(), ends, self._has_own_publisher)
 
     # -- effects -------------------------------------------------------------------------------------

@@ -5,7 +5,7 @@
 <package format="3">
   <name>world_sim</name>
   <version>0.1.0</version>
-  <description>The coverage world: dynamics, sensing and scoring (world_sim node), the lockstep clock, the per-run recorder and a real robot's stand-in driver; and the code every coverage node shares: the one config schema, the bus validators, the ROS parameter layer, the lambda timing rule.</description>
+  <description>The coverage world: dynamics, sensing and scoring (world_sim node), the lockstep clock, the per-run recorder, the bag recorder (every topic of a run into a rosbag2, MCAP) and a real robot's stand-in driver; and the code every coverage node shares: the one config schema, the bus validators, the ROS parameter layer, the lambda timing rule.</description>
   <maintainer email="coverage@example.com">coverage</maintainer>
   <license>Apache-2.0</license>
 
@@ -22,6 +22,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- the bag recorder (bag_node.py): rosbags==0.11.9 from PyPI (a pip-only rosdep key) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -6,10 +6,14 @@ weights per update) win; a later one that disagrees is counted as ``conflicting_
 identical one, e.g. a latched re-delivery, is not).  Row t is complete when the costs of step t and
 the dual update that holds for step t (lockstep schedule) are in.  ``foreign_publishers`` names the
 publishers on our topics that are not this run's nodes, from a list of the graph's publishers.
+``EpisodeFiles`` writes the rows (episode.csv + episode.json, episode_exact.jsonl): the recorder node
+and scripts/replay.py (the same core fed from a bag) share it, so both write the same bytes.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -151,3 +155,37 @@ class RecorderCore:
         return {"run_id": self.rules.run_id, "rows_written": self.next_step, "last_step": self.next_step - 1,
                 "bad_input": self.rejections.as_dict(), "rejected": self.rejections.total(),
                 "foreign_publishers": [self.foreign[k] for k in sorted(self.foreign)]}
+
+
+class EpisodeFiles:
+    """The recorder's episode files in ``out``, opened once the core has the run's WorldInfo."""
+
+    def __init__(self, out: Path, cfg: Config):
+        self.out, self.cfg = Path(out), cfg
+        self.log = self.exact = None
+
+    def write(self, core: RecorderCore) -> list[Row]:
+        """Open the files when the WorldInfo is in, write every row complete now; returns them."""
+        from .run_log import RunLog
+        info = core.info
+        if info is None:
+            return []
+        if self.log is None:
+            meta = {"controller": "ros", "seed": self.cfg.episode.seed, "runner": "ros", "run_id": info.run_id,
+                    "config": self.cfg.to_dict(), "cost_ref_m2": info.cost_ref_m2,
+                    "thresholds": None if info.thresholds is None else info.thresholds.tolist()}
+            self.log = RunLog(self.out / "episode.csv", info.num_fields, info.num_robots, self.cfg.dynamics.dt_s, meta)
+            self.exact = open(self.out / "episode_exact.jsonl", "w")
+        rows = core.rows()
+        for r in rows:
+            self.log.write(r.step, r.costs, r.lam, r.positions_m)
+            self.exact.write(json.dumps({"step": r.step, "run_id": core.rules.run_id, "costs": r.costs.tolist(),
+                                         "lambda": r.lam.tolist(), "positions_m": r.positions_m.ravel().tolist(),
+                                         "live": list(r.live)}) + "\n")
+            self.exact.flush()
+        return rows
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
+            self.exact.close()

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from world_sim import ros_common as rc
 from world_sim.atomic_file import write_json_atomic
-from world_sim.recorder import RecorderCore, merge_summary
+from world_sim.recorder import EpisodeFiles, RecorderCore, merge_summary
 
 GRAPH_POLL_S = 1.0
 TOPICS = (rc.WORLD_INFO, rc.TICK, rc.COSTS, rc.DUAL, rc.BEACON, rc.STATUS)
@@ -27,7 +27,6 @@ TOPICS = (rc.WORLD_INFO, rc.TICK, rc.COSTS, rc.DUAL, rc.BEACON, rc.STATUS)
 def make_node(base):
     from rclpy.node import Node
     from coverage_interfaces.msg import CoverageCosts, DualWeights, WorldInfo
-    from world_sim.run_log import RunLog
 
     class RecorderNode(Node):
         def __init__(self):
@@ -37,7 +36,7 @@ def make_node(base):
                                              "launcher_pid": (0, "the launcher's PID (0: none)")})
             self.out, self.launcher_pid = Path(opts["run_dir"]), int(opts["launcher_pid"])
             self.core = RecorderCore(self.cfg, self.cfg.runtime.run_id)
-            self.log = self.exact = None
+            self.files = EpisodeFiles(self.out, self.cfg)
             self.row_mono: list[float] = []           # first, second and last row (CLOCK_MONOTONIC)
             self.last_costs = None
             s, period = self.cfg.episode.num_steps, self.cfg.dual.period_steps
@@ -55,14 +54,6 @@ def make_node(base):
 
         def _on_info(self, msg):
             self._logged(self.core.on_info(msg))
-            info = self.core.info
-            if info is not None and self.log is None:
-                meta = {"controller": "ros", "seed": self.cfg.episode.seed, "runner": "ros", "run_id": info.run_id,
-                        "config": self.cfg.to_dict(), "cost_ref_m2": info.cost_ref_m2,
-                        "thresholds": None if info.thresholds is None else info.thresholds.tolist()}
-                self.log = RunLog(self.out / "episode.csv", info.num_fields, info.num_robots,
-                                  self.cfg.dynamics.dt_s, meta)
-                self.exact = open(self.out / "episode_exact.jsonl", "w")
             self._write_rows()
 
         def _on(self, handler):
@@ -72,14 +63,8 @@ def make_node(base):
             return on_msg
 
         def _write_rows(self):
-            rows = self.core.rows()
+            rows = self.files.write(self.core)
             for r in rows:
-                self.log.write(r.step, r.costs, r.lam, r.positions_m)
-                self.exact.write(json.dumps({"step": r.step, "run_id": self.core.rules.run_id,
-                                             "costs": r.costs.tolist(), "lambda": r.lam.tolist(),
-                                             "positions_m": r.positions_m.ravel().tolist(),
-                                             "live": list(r.live)}) + "\n")
-                self.exact.flush()
                 self.row_mono = self.row_mono[:2] + [time.monotonic()]
                 self.last_costs = r.costs
             if rows:            # the launcher stops us once done: it reads every process's CPU time first
@@ -102,9 +87,7 @@ def make_node(base):
             write_json_atomic(self.out / "recorder_summary.json", self.summary())
 
         def close(self):
-            if self.log is not None:
-                self.log.close()
-                self.exact.close()
+            self.files.close()
             self._write_summary()
             if self.launcher_pid and launcher_gone(self.launcher_pid):
                 merge_orphaned(self.out / "launch_summary.json", self.summary())

@@ -6,7 +6,9 @@ SingleThreadedExecutor on many small messages), and on the way out ``executor.sh
 ``destroy_node()`` and ``rclpy.shutdown()`` (without that order the EventsExecutor can hang in the
 DDS participant destructor).  A faulthandler watchdog (a C thread, so it also fires when the hang
 holds the GIL) dumps the stacks and exits if the teardown still hangs, and the kernel sends the node
-SIGTERM when its parent (the launcher) dies, so no node outlives its launcher.
+SIGTERM when its parent (the launcher) dies, so no node outlives its launcher.  In a recorded run
+(``runtime.record``) a node first waits, at most ``ACK_WAIT_S``, until every matched reader has
+acknowledged what it published, so the bag recorder, stopped after every other node, holds it all.
 """
 from __future__ import annotations
 
@@ -28,6 +30,11 @@ DUAL = "/coverage/dual_weights"
 BEACON = "/swarm/beacon"
 STATUS = "/swarm/status"
 
+
+# A recorded run's node waits at most this long at exit for its last messages to be acknowledged:
+# Fast DDS readers acknowledge on the writer's periodic heartbeat, every 3 s by default (measured:
+# 2.75 s after the last write, so a 2 s budget expired on most writers).
+ACK_WAIT_S = 4.0
 
 # A node whose DDS teardown hangs (a known EventsExecutor / Fast DDS issue, see the field notes) is
 # ended by faulthandler: exit code 1 and this marker (faulthandler's own text) in its log.
@@ -141,6 +148,8 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
     finally:
         if stop:
             print(f"[{time.strftime('%H:%M:%S')}] stopping on {stop.reason}", flush=True)
+        if node is not None and not half_built:
+            _wait_acked(node, ACK_WAIT_S)      # bounded by its own timeout, before the watchdog's
         # Watchdog: if the DDS teardown hangs, dump the stacks and leave (the launcher then cleans the
         # shared memory).  faulthandler's timer is a C thread: it fires even when the hang is inside a
         # C++ call that holds the GIL, where a Python timer thread would never run.
@@ -164,6 +173,27 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
         sys.stdout.flush()
         sys.stderr.flush()
     return code
+
+
+def _wait_acked(node, budget_s: float) -> None:
+    """A recorded run (``node.cfg.runtime.record``): wait until each reliable publisher's data is
+    acknowledged by every matched reader (the bag recorder among them), at most ``budget_s`` in all."""
+    cfg = getattr(node, "cfg", None)
+    if cfg is None or not cfg.runtime.record:
+        return
+    from rclpy.duration import Duration
+    deadline = time.monotonic() + budget_s
+    late = []
+    for pub in list(node.publishers):
+        left_ns = max(0, int((deadline - time.monotonic()) * 1e9))
+        try:
+            if not pub.wait_for_all_acked(Duration(nanoseconds=left_ns)):
+                late.append(pub.topic_name)
+        except Exception as exc:  # noqa: BLE001 - a teardown aid, never a reason to fail the exit
+            late.append(f"{pub.topic_name} ({exc})")
+    if late:
+        print(f"[{time.strftime('%H:%M:%S')}] teardown: not acknowledged within {budget_s:g} s: {', '.join(late)}",
+              flush=True)
 
 
 def _node_under_construction(exc: BaseException):

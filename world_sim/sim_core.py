@@ -5,7 +5,9 @@ publish (the state of a step, in the node's fixed order) or a ``LogLine``.  Ever
 ``bus_validation`` first; a rejection is dropped, counted per (source, kind) in ``rejections`` and
 logged once per (source, kind).  No message content raises here.
 
-- Start-up: every robot reported ready (RobotStatus) and every endpoint matched (counts passed in).
+- Start-up: every robot reported ready (RobotStatus) and every endpoint matched (counts passed in);
+  in a recorded run (``runtime.record``) also the bag recorder's /world/tick subscription, which it
+  creates last, once it has matched every other topic's publishers (world_sim/bag.py).
 - Lockstep (``runtime.lockstep``): step t+1 starts when each live robot's command for step t
   arrived (``Lockstep``), or the step timeout marks the missing ones dead; ``runtime.max_rate_hz``
   keeps a complete step waiting until 1/max_rate_hz after the previous one.
@@ -64,6 +66,7 @@ class Endpoints:
     pose_subscribers: list            # per simulated robot: subscribers of /<ns>/pose
     obs_subscribers: list             # per robot: subscribers of /<ns>/observation
     tick_subscribers: int
+    bag_subscribed: bool = False      # the node /bag_recorder subscribes to /world/tick (runtime.record)
 
 
 @dataclass
@@ -127,7 +130,8 @@ class SimCore:
     def matched(self, e: Endpoints) -> bool:
         return (all(c >= 1 for c in e.cmd_publishers) and all(c >= 1 for c in e.pose_subscribers)
                 and all(c >= 1 for c in e.obs_subscribers) and all(i in self.external_pose for i in self.external)
-                and e.tick_subscribers >= self.n)
+                and e.tick_subscribers >= self.n + (1 if self.cfg.runtime.record else 0)
+                and (e.bag_subscribed or not self.cfg.runtime.record))
 
     # -- inputs --------------------------------------------------------------------------------------
     def on_status(self, msg, now: float, has_own_publisher=None) -> list:

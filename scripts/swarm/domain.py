@@ -16,7 +16,7 @@ import sys
 from scripts import ros_env
 from scripts.swarm.spec import REPO, LaunchError
 
-COVERAGE_NODES = ("world_sim", "dual_coordinator", "robot_node", "standin_driver", "recorder")
+COVERAGE_NODES = ("world_sim", "dual_coordinator", "robot_node", "standin_driver", "recorder", "bag_recorder")
 TOPICS = ("/world/info", "/world/tick", "/coverage/costs", "/coverage/dual_weights", "/swarm/beacon",
           "/swarm/status")
 PROBE_NODE = "coverage_domain_probe"

@@ -27,7 +27,8 @@ from scripts.swarm.spec import FLAGS, ROS_EXECUTABLES, LaunchError, LaunchSpec, 
 
 # process kind -> ROS node name, in robot_<i>?  (package and executable: spec.ROS_EXECUTABLES)
 NODE_NAMES = {"world_sim": ("world_sim", False), "dual_coordinator": ("dual_coordinator", False),
-              "robot": ("robot_node", True), "standin": ("standin_driver", True), "recorder": ("recorder", False)}
+              "robot": ("robot_node", True), "standin": ("standin_driver", True), "recorder": ("recorder", False),
+              "bag": ("bag_recorder", False)}
 # per process, as the launcher runs them (it sets these for itself, its children inherit them)
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 # launcher-only flags: a launch file always starts one process per node, never respawns and draws nothing

@@ -20,16 +20,18 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from world_sim.bag import BAG_DIR  # --record's rosbag2: removed by --overwrite (its writer creates it)
 from world_sim.config import Config, ConfigError, config_from_dict, dump_toml, flatten, read_toml
 
 REPO = Path(__file__).resolve().parents[2]
 NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordinator.node",
-                "robot": "robot_node.node", "standin": "world_sim.standin_node", "recorder": "world_sim.recorder_node"}
+                "robot": "robot_node.node", "standin": "world_sim.standin_node", "recorder": "world_sim.recorder_node",
+                "bag": "world_sim.bag_node"}
 # process kind -> (ROS package, executable): lib/<package>/<executable> of a colcon install, what
 # `ros2 run <package> <executable>` and the launch files run (console_scripts of <package>/setup.py)
 ROS_EXECUTABLES = {"world_sim": ("world_sim", "world_sim"), "recorder": ("world_sim", "recorder"),
                    "standin": ("world_sim", "standin_driver"), "robot": ("robot_node", "robot_node"),
-                   "dual_coordinator": ("dual_coordinator", "dual_coordinator")}
+                   "dual_coordinator": ("dual_coordinator", "dual_coordinator"), "bag": ("world_sim", "bag_recorder")}
 # What an earlier run leaves in its folder: removed by --overwrite (other files are left alone).
 RUN_FILES = ("episode.csv", "episode.json", "episode_exact.jsonl", "episode.png", "config.toml", "pids.json",
              "dual_state.json", "*_summary.json", "robot_*.trace.jsonl", "world.png", "episode.mp4", "episode.gif",
@@ -63,6 +65,8 @@ _OPTIONS = [
     ("step_timeout_s", "--step-timeout-s", dict(type=float, default=None, help="a robot silent this long is dead")),
     ("start_timeout_s", "--start-timeout-s", dict(type=float, default=None, help="give up without step 0 by then")),
     ("trace_inputs", "--trace-inputs", dict(action="store_true", help="robots log their LPAC inputs (tests)")),
+    ("record", "--record", dict(action="store_true", help="record every topic of the run to OUT/bag/ (rosbag2, "
+                                                          "MCAP; replay with scripts/replay.py); sets runtime.record")),
     ("no_progress", "--no-progress", dict(action="store_true")),
     ("animate", "--animate", dict(action="store_true", help="at the end also write episode.mp4 (ffmpeg) or "
                                   "episode.gif: the map beside the cost curves (scripts/render.py)")),
@@ -123,6 +127,7 @@ class LaunchSpec:
     step_timeout_s: float | None = None
     start_timeout_s: float | None = None
     trace_inputs: bool = False
+    record: bool = False
     no_progress: bool = False
     animate: bool = False
     gnn: str | None = None
@@ -225,6 +230,8 @@ def _config(spec: LaunchSpec, run_id: int) -> Config:
     flags = {OVERRIDES[k]: (getattr(spec, k), FLAGS[k]) for k in OVERRIDES if getattr(spec, k) is not None}
     flags |= {"runtime.external_robots": (external, "--external"),
               "runtime.lockstep": (not spec.realtime, "--realtime"), "runtime.run_id": (run_id, "run id")}
+    if spec.record:               # else the config file's runtime.record holds
+        flags["runtime.record"] = (True, "--record")
     in_file = data.get("runtime", {}) if isinstance(data.get("runtime"), dict) else {}
     step_timeout_s = flags.get("runtime.step_timeout_s", (base.runtime.step_timeout_s,))[0]
     for key in QUARTER_OF_STEP_TIMEOUT:
@@ -303,7 +310,9 @@ def resolve(spec: LaunchSpec, launcher_pid: int | None = None) -> Resolved:
         return Process(name, kind, index, ["--config", cfg_path, "--ros-args", "--params-file",
                                            str(out / "params" / f"{name}.yaml")], params)
 
-    procs = [node("world_sim", "world_sim", run_dir=str(out)),
+    # The bag recorder starts first: it subscribes to each topic as it appears (world_sim waits for it).
+    procs = [node("bag", "bag", run_dir=str(out))] if cfg.runtime.record else []
+    procs += [node("world_sim", "world_sim", run_dir=str(out)),
              node("dual_coordinator", "dual_coordinator", state_file=str(out / "dual_state.json"))]
     procs += [node(f"robot_{i}", "robot", i, robot_id=i, controller=spec.controller,
                    model_path=str(model or ""), run_dir=str(out), trace_inputs=spec.trace_inputs)
@@ -361,6 +370,7 @@ def prepare_out(r: Resolved) -> None:
     for d in RUN_DIRS:
         shutil.rmtree(r.out / d, ignore_errors=True)
         (r.out / d).mkdir(parents=True)
+    shutil.rmtree(r.out / BAG_DIR, ignore_errors=True)
     (r.out / "config.toml").write_text(dump_toml(r.cfg))
     for p in r.processes:
         if p.params:

@@ -99,18 +99,22 @@ class Supervisor:
     def alive(self) -> list[Child]:
         return [c for c in self.children + self.retired if c.poll() is None]
 
-    def stop(self, grace_s: float = 10.0) -> dict:
-        """SIGTERM every child by PID, wait up to grace_s, SIGKILL the rest; returns the exit records."""
-        for sig, wait_s, mark in ((signal.SIGTERM, grace_s, False), (signal.SIGKILL, 10.0, True)):
-            for c in self.alive():
-                c.killed = mark
-                try:
-                    os.kill(c.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + wait_s
-            while self.alive() and time.monotonic() < deadline:
-                time.sleep(0.05)
+    def stop(self, grace_s: float = 10.0, last: tuple = ()) -> dict:
+        """SIGTERM every child by PID, wait up to grace_s, SIGKILL the rest; returns the exit records.
+        Children of the kinds in ``last`` are stopped only once every other child has exited (the bag
+        recorder: it must hear everyone's last messages)."""
+        for phase in (lambda c: c.proc.kind not in last, lambda c: c.proc.kind in last):
+            for sig, wait_s, mark in ((signal.SIGTERM, grace_s, False), (signal.SIGKILL, 10.0, True)):
+                targets = [c for c in self.alive() if phase(c)]
+                for c in targets:
+                    c.killed = mark
+                    try:
+                        os.kill(c.pid, sig)
+                    except ProcessLookupError:
+                        pass
+                deadline = time.monotonic() + wait_s
+                while any(c.poll() is None for c in targets) and time.monotonic() < deadline:
+                    time.sleep(0.05)
         exits = {f"{c.name}#{k}": c.exit_record() for k, c in enumerate(self.retired)}
         return exits | {c.name: c.exit_record() for c in self.children}
 

@@ -1,0 +1,78 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  The bag recorder's variant of fastdds_loopback.xml (world_sim/bag_node.py picks it when a node runs
+  under fastdds_loopback.xml): the same profile, but a 4 MiB socket receive buffer on the UDPv4
+  transport (Linux caps it at net.core.rmem_max). Its participant receives every robot's
+  observation of a step at once (N x ~70 KB); with the default 208 KB buffer the kernel dropped
+  fragments, and world_sim's depth-1 latched writers had replaced the sample before the repair
+  (measured: 1-5 observations lost per 4-robot run, none with this buffer).
+  tests/test_record.py checks that it differs from fastdds_loopback.xml only by that element.
+
+  Fast DDS 2.14 profile that keeps all DDS traffic on this host and binds every socket to
+  127.0.0.1 (load it with FASTRTPS_DEFAULT_PROFILES_FILE; the FASTDDS_ name is ignored by 2.14).
+  - Used with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (project rule). Under LOCALHOST rmw_fastrtps
+    (Jazzy) appends its own SHM and UDPv4 transports to these, the UDPv4 one with no whitelist, and
+    Fast DDS binds that transport's two send-only sockets on 0.0.0.0 and on the interface address
+    (ephemeral ports; measured, docs/ros_stack.md, "Loopback only: what binds where"). No setting in
+    this file reaches that transport; every receiving socket stays on 127.0.0.1.
+  - builtin transports off; metatraffic unicast on 127.0.0.1 and no multicast locator, so no
+    multicast socket (Fast DDS adds 239.255.0.1 only when both metatraffic lists are empty);
+  - transports: SHM and UDPv4 whitelisted to 127.0.0.1 (the whitelist also binds the UDPv4
+    send socket to 127.0.0.1). User data travels on UDPv4 127.0.0.1 because
+    defaultUnicastLocatorList names only that locator: with SHM data locators (that list
+    removed) a 16-robot lockstep LPAC run here went 2.4-3.2 -> 1.4 steps/s;
+  - initial peer 127.0.0.1 with maxInitialPeersRange 128: unicast discovery probes this many
+    participant ports on 127.0.0.1 (the rmw's LOCALHOST value of 32 caps a domain at ~32 processes).
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>coverage_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>coverage_udp_loopback</transport_id>
+        <type>UDPv4</type>
+        <maxInitialPeersRange>128</maxInitialPeersRange>
+        <receiveBufferSize>4194304</receiveBufferSize>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+      </transport_descriptor>
+    </transport_descriptors>
+
+    <participant profile_name="coverage_loopback_participant" is_default_profile="true">
+      <rtps>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <userTransports>
+          <transport_id>coverage_shm</transport_id>
+          <transport_id>coverage_udp_loopback</transport_id>
+        </userTransports>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator>
+              <udpv4>
+                <address>127.0.0.1</address>
+              </udpv4>
+            </locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator>
+              <udpv4>
+                <address>127.0.0.1</address>
+              </udpv4>
+            </locator>
+          </initialPeersList>
+        </builtin>
+        <defaultUnicastLocatorList>
+          <locator>
+            <udpv4>
+              <address>127.0.0.1</address>
+            </udpv4>
+          </locator>
+        </defaultUnicastLocatorList>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
