@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", default=None, help="folder for the rebuilt files (default: 'replay' beside the bag)")
     ap.add_argument("--overwrite", action="store_true", help="replace the files replay writes in a non-empty --out")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--render", action="store_true", help="then draw OUT/world.png from the rebuilt files")
+    ap.add_argument("--animate", action="store_true", help="then also the animation (implies --render)")
     return ap
 
 
@@ -197,10 +199,13 @@ def main(argv: list[str] | None = None) -> int:
     except ReplayError as exc:
         print(f"replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    # Redraw from a bag (issue 17): `replay.py BAG --out DIR`, then scripts/render.py DIR.  The hook is
-    # here: scripts.render.render_folder(s["out"]) draws world.png (and the animation) from DIR.
+    drawn = {}
+    if args.render or args.animate:            # the bag alone: the rebuilt folder is all the renderer reads
+        from scripts.render import render_folder
+        drawn = render_folder(s["out"], animate=args.animate, progress=not args.no_progress)
     print(f"rows={s['rows_written']} last_step={s['last_step']} done={s['done']} rejected={s['rejected']} "
-          f"undecodable={sum(s['undecodable'].values())} out={s['out']}")
+          f"undecodable={sum(s['undecodable'].values())} out={s['out']}"
+          + "".join(f" {k}={drawn[k]}" for k in ("world", "animation") if k in drawn))
     return 0
 
 

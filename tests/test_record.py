@@ -20,6 +20,7 @@ import subprocess
 import sys
 from collections import Counter
 
+import numpy as np
 import pytest
 
 from scripts import ros_env
@@ -283,3 +284,18 @@ def test_replay_refuses_missing_truncated_corrupt_and_foreign_bags(dcvt_run, tmp
                                                                      shallow=False)
     _one_error_line(_replay(src, "--out", src / "inside"), "inside the bag")
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []    # no temporary folder left
+
+
+def test_replay_redraws_and_animates_the_run_from_the_bag_alone(dcvt_run, tmp_path):
+    from world_sim import render
+    out = dcvt_run[0]
+    dest = tmp_path / "drawn"
+    r = subprocess.run([sys.executable, "scripts/replay.py", str(out / "bag"), "--out", str(dest), "--animate",
+                        "--no-progress"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert f"world={dest / 'world.png'}" in last and "animation=" in last
+    assert (dest / "world.png").stat().st_size > 10_000
+    assert any((dest / f"episode.{ext}").is_file() for ext in ("mp4", "gif"))
+    a, b = render.load_run(dest), render.load_run(out)       # what was drawn is the run's own record
+    assert np.array_equal(a.positions_m, b.positions_m) and a.last_step == b.last_step
