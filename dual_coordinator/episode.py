@@ -8,7 +8,9 @@ This is the reference loop that the ROS stack reproduces in lockstep mode:
   step t = 0 .. S-1: the controller acts under lambda(t); the world integrates; robots sense;
   the world scores J(t+1); the dual sees J(t+1) and, every T steps, updates lambda.
 Advance, sensing, scoring and J_ref are ``stepper.WorldStepper`` (world_sim's too), the lambda
-timing is ``dual_coordinator.coordinator.DualFeed`` (the coordinator node's too).
+timing is ``dual_coordinator.coordinator.DualFeed`` (the coordinator node's too).  With
+``robots.position_noise_std_m`` > 0 the robots' maps and view use noisy position estimates
+(``world_sim.position_noise``); the world keeps the true positions.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from world_sim.position_noise import PositionEstimate, registered
 from world_sim.scenario import EpisodeSetup  # noqa: F401 - callers take both from here
 from world_sim.sensing import ObservationMaps
 from world_sim.stepper import WorldStepper
@@ -59,7 +62,10 @@ class Episode:
         self.dual = DualState(cfg, m, self.setup.thresholds, self.formulation)
         self.feed = DualFeed(self.dual)
         self.cost_ref = self.stepper.cost_ref
-        self._sensed_px = None          # pixel each robot last sensed from
+        seed = cfg.episode.seed if self.setup.seed is None else self.setup.seed
+        self.noise = PositionEstimate(cfg, seed)
+        self.believed = self.noise.estimate(self.positions)     # what the robots think (the truth when exact)
+        self._sensed_px = None          # pixel each robot last sensed from (and believed it was on)
         self._sense()
         self._raw_costs = self.stepper.raw_costs_0
         self.records.append(StepRecord(0, self.stepper.normalised(self._raw_costs), self.dual.field_weights(),
@@ -84,24 +90,32 @@ class Episode:
         if not self.robot_maps and self.team_maps is None:
             return
         pixels = self.stepper.pixels()
+        believed_px = pixels if self.noise.exact else self.noise.pixels(self.believed)
+        key = pixels if self.noise.exact else np.hstack([pixels, believed_px])
         last = self._sensed_px
-        fresh = np.ones(len(pixels), bool) if last is None else (pixels != last).any(axis=1)
+        fresh = np.ones(len(pixels), bool) if last is None else (key != last).any(axis=1)
         for i in np.flatnonzero(fresh):
-            obs = self.stepper.observe(pixels[i])
+            obs = registered(self.stepper.observe(pixels[i]), pixels[i], believed_px[i])
             if self.robot_maps:
                 self.robot_maps[i].integrate(obs)
             if self.team_maps is not None:
                 self.team_maps.integrate(obs)
-        self._sensed_px = pixels
+        self._sensed_px = key
 
     def view(self) -> SwarmView:
         st = self.stepper
-        return SwarmView(st.positions, self.dual.field_weights(),
-                         comm_adjacency(st.positions, self.cfg.comm.comm_radius_m),
-                         self.robot_maps, self.team_maps, st.intervals, st.masses, st.centroids)
+        adjacency = comm_adjacency(st.positions, self.cfg.comm.comm_radius_m)    # radio range: true positions
+        if self.noise.exact:
+            return SwarmView(st.positions, self.dual.field_weights(), adjacency, self.robot_maps, self.team_maps,
+                             st.intervals, st.masses, st.centroids)
+        # The cells and centroids of the believed positions (the clairvoyant knows the fields, not the truth).
+        intervals, masses, centroids = st.cells_at(self.believed)
+        return SwarmView(self.believed, self.dual.field_weights(), adjacency, self.robot_maps, self.team_maps,
+                         intervals, masses, centroids)
 
     def step(self) -> StepRecord:
         self.stepper.advance(self.controller(self.view(), self.cfg))
+        self.believed = self.noise.estimate(self.positions)
         self._sense()
         self._raw_costs = self.stepper.score()
         costs = self.stepper.normalised(self._raw_costs)

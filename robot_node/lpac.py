@@ -235,6 +235,12 @@ def _model_keys(cfg: Config) -> dict:
     return keys | {"comm.comm_radius_m": cfg.comm.comm_radius_m, "world.size_m": cfg.world.size_m}
 
 
+# Keys a run may set apart from the checkpoint's to study generalisation (the paper: "the same model
+# is used for all experiments without further training"): they change what the robots see, not the
+# network's shape.  Only when the caller names them (scripts/sweep.py, from an experiment file).
+GENERALIZATION_KEYS = ("comm.comm_radius_m", "sensing.sensor_window_px", "world.size_m")
+
+
 class LpacPolicy:
     """A trained LpacNet with the config it was built for; produces velocities in m/s."""
 
@@ -254,8 +260,12 @@ class LpacPolicy:
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: str | Path, cfg: Config) -> "LpacPolicy":
+    def load(cls, path: str | Path, cfg: Config, may_differ: tuple = ()) -> "LpacPolicy":
+        """``may_differ``: keys of GENERALIZATION_KEYS the run may set otherwise than the checkpoint."""
         path = Path(path)
+        bad = sorted(set(may_differ) - set(GENERALIZATION_KEYS))
+        if bad:
+            raise CheckpointError(f"keys {bad} cannot differ from the checkpoint's (only {list(GENERALIZATION_KEYS)})")
         if not path.is_file():
             raise CheckpointError(f"LPAC model file '{path}' does not exist")
         try:
@@ -265,7 +275,8 @@ class LpacPolicy:
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
             raise CheckpointError(f"LPAC model file '{path}' is not a format-{CHECKPOINT_FORMAT} checkpoint")
         want, have = _model_keys(cfg), payload["keys"]
-        diffs = [f"{k}: checkpoint {have.get(k)!r} vs config {v!r}" for k, v in want.items() if have.get(k) != v]
+        diffs = [f"{k}: checkpoint {have.get(k)!r} vs config {v!r}" for k, v in want.items()
+                 if have.get(k) != v and k not in may_differ]
         if diffs:
             raise CheckpointError(f"LPAC model file '{path}' was built for another config: " + "; ".join(diffs))
         net = LpacNet(cfg.model, cfg.sensing.cnn_map_px)

@@ -17,9 +17,9 @@ class LpacController:
     """LPAC on phi_lambda: each robot's own perception, the GNN on the communication graph."""
     needs = {"robot_maps"}
 
-    def __init__(self, cfg: Config, model_path: str | Path | None = None):
+    def __init__(self, cfg: Config, model_path: str | Path | None = None, may_differ: tuple = ()):
         from .lpac import LpacPolicy
-        self.policy = LpacPolicy.load(model_path or DEFAULT_MODEL, cfg)
+        self.policy = LpacPolicy.load(model_path or DEFAULT_MODEL, cfg, may_differ)
 
     def __call__(self, view: SwarmView, cfg: Config) -> np.ndarray:
         inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
@@ -31,8 +31,8 @@ class DelayedLpacController(LpacController):
     step (one packet per step, what robot_node runs with --gnn delayed).  Holds that state: one
     instance per episode."""
 
-    def __init__(self, cfg: Config, model_path: str | Path | None = None):
-        super().__init__(cfg, model_path)
+    def __init__(self, cfg: Config, model_path: str | Path | None = None, may_differ: tuple = ()):
+        super().__init__(cfg, model_path, may_differ)
         self.previous = None
 
     def __call__(self, view: SwarmView, cfg: Config) -> np.ndarray:
@@ -41,11 +41,12 @@ class DelayedLpacController(LpacController):
         return velocity
 
 
-def make_controller(name: str, cfg: Config, model_path: str | Path | None = None):
+def make_controller(name: str, cfg: Config, model_path: str | Path | None = None, may_differ: tuple = ()):
+    """``may_differ``: config keys an LPAC run may set apart from its checkpoint (lpac.GENERALIZATION_KEYS)."""
     if name == "lpac":
-        return LpacController(cfg, model_path)
+        return LpacController(cfg, model_path, may_differ)
     if name == "lpac_delayed":
-        return DelayedLpacController(cfg, model_path)
+        return DelayedLpacController(cfg, model_path, may_differ)
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLER_NAMES)})")
     return CvtController(name)

@@ -1,8 +1,9 @@
 """Evaluate controllers over many environments, in-process, for fair or constrained coverage.
 
 Every controller gets the same fields, initial positions and thresholds in environment e
-(seed = --seed + e).  Environments run in parallel across cores; each (env, controller, mu)
-result is written to OUT/results/ as soon as it finishes, so a rerun resumes where it stopped.
+(seed = --seed + e).  Environments run in parallel (scripts/executor.py: local processes, or a Dask
+cluster with --scheduler tcp://HOST:PORT); each (env, controller, mu) result is written to
+OUT/results/ as soon as it finishes, so a rerun resumes where it stopped.
 
 Fair: the final max cost normalised by the clairvoyant's in the same environment (mean +- std;
 the paper's "+81% / +246% / +250% / +258%"), how often each non-clairvoyant controller is best
@@ -21,12 +22,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worke
 import argparse
 import json
 import time
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
+from scripts.executor import ExecutorError, check_scheduler, local_copy, make_executor, share_file  # noqa: E402
+from world_sim.config import ConfigError, read_toml  # noqa: E402
 
 
 def build_parser():
@@ -43,6 +45,7 @@ def build_parser():
     ap.add_argument("--config", default=None)
     ap.add_argument("--model", default=None, help="LPAC checkpoint (default: the shipped model)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--scheduler", default=None, help="run on the Dask cluster at tcp://HOST:PORT (default: local)")
     ap.add_argument("--out", default="runs/eval")
     return ap
 
@@ -52,31 +55,33 @@ def job_path(out: Path, env: int, controller: str, mu) -> Path:
     return out / "results" / f"env{env:04d}_{controller}{tag}.npz"
 
 
-def run_job(job) -> str:
-    args, env, controller, mu = job
-    path = job_path(Path(args.out), env, controller, mu)
-    if path.exists():
-        return "skipped"
+def run_job(job) -> dict:
+    """One episode on a worker; the config's tables and the model travel with the job (no shared files)."""
+    args, env, controller, mu, tables, model = job
     import torch
     torch.set_num_threads(1)
     from robot_node.registry import make_controller
-    from world_sim.config import load_config
+    from world_sim.config import config_from_dict
     from dual_coordinator.episode import Episode, EpisodeSetup
     over = {"robots.num_robots": args.robots, "fields.num_fields": args.fields, "episode.num_steps": args.steps,
             "dual.formulation": args.formulation}
     if mu is not None:
         over["dual.constraint_mu"] = mu
-    cfg = load_config(args.config, over)
+    cfg = config_from_dict(tables).replace(**over)
     setup = EpisodeSetup.make(cfg, seed=args.seed + env)
+    model_path = local_copy(model) if model is not None else None
     t = time.perf_counter()
-    records = Episode(setup, make_controller(controller, cfg, args.model)).run()
+    records = Episode(setup, make_controller(controller, cfg, model_path)).run()
     elapsed = time.perf_counter() - t
+    return dict(costs=np.stack([r.costs for r in records]), lam=np.stack([r.lam for r in records]),
+                thresholds=np.array([]) if setup.thresholds is None else setup.thresholds,
+                seconds=elapsed, steps=len(records) - 1)
+
+
+def write_result(path: Path, result: dict) -> None:
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, costs=np.stack([r.costs for r in records]), lam=np.stack([r.lam for r in records]),
-             thresholds=np.array([]) if setup.thresholds is None else setup.thresholds,
-             seconds=elapsed, steps=len(records) - 1)
-    os.replace(tmp, path)
-    return "written"
+    np.savez(tmp, **result)
+    os.replace(tmp, path)           # atomic: a file in results/ is always a whole episode
 
 
 def load(out: Path, envs, controllers, mu):
@@ -177,18 +182,37 @@ def main():
     if unknown:
         raise SystemExit(f"--controllers: unknown {unknown} (known: {', '.join(CONTROLLER_NAMES)})")
     mus = [float(m) for m in args.mu.split(",")] if args.formulation == "constrained" else [None]
+    try:
+        tables = {} if args.config is None else read_toml(args.config)
+        if args.scheduler:
+            check_scheduler(args.scheduler)
+    except (ConfigError, ExecutorError) as exc:
+        raise SystemExit(str(exc)) from None
+    from robot_node.registry import DEFAULT_MODEL
+    model_file = Path(args.model or DEFAULT_MODEL)
+    if any(c.startswith("lpac") for c in controllers) and not model_file.is_file():
+        raise SystemExit(f"--model: LPAC model file '{model_file}' does not exist")
     out = Path(args.out)
-    (out / "results").mkdir(parents=True, exist_ok=True)
-    (out / "args.json").write_text(json.dumps(vars(args), indent=2))
     envs = list(range(args.envs))
     # Slowest controllers first keeps both cores busy to the end.
     order = {"dcvt": 0, "lpac": 1, "sfcc": 2, "ccvt": 3, "clairvoyant": 4}
     jobs = [(args, e, c, mu) for mu in mus for e in envs for c in sorted(controllers, key=lambda c: order.get(c, 0))]
+    todo = [j for j in jobs if not job_path(out, j[1], j[2], j[3]).exists()]        # resume
     t0 = time.time()
-    with get_context("spawn").Pool(args.workers) as pool:
-        status = [s for s in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs), desc="episodes")]
+    try:
+        executor = make_executor(args.workers, args.scheduler)
+    except ExecutorError as exc:
+        raise SystemExit(str(exc)) from None
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    (out / "args.json").write_text(json.dumps(vars(args), indent=2))
+    from scripts.evaluate import run_job as job_fn      # by module name: workers cannot import __main__
+    with executor as ex:
+        model = share_file(ex, model_file) if any(j[2].startswith("lpac") for j in todo) else None
+        todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None) for a, e, c, mu in todo]
+        for (_, e, c, mu, _, _), result in tqdm(ex.run(job_fn, todo), total=len(todo), desc="episodes"):
+            write_result(job_path(out, e, c, mu), result)
     wall = time.time() - t0
-    ran = status.count("written")
+    ran = len(todo)
     from world_sim.config import load_config
     dt_s = load_config(args.config).dynamics.dt_s      # the plot's time axis follows the config
     if args.formulation == "fair":

@@ -6,7 +6,8 @@ driven by that LPAC checkpoint instead (DAgger: its states, the expert's labels)
 expert by --expert-prob.  With --fields M > 1 the states come from fair-coverage episodes with the
 primal-dual loop running, labelled by the clairvoyant CVT on phi_lambda (still single-field
 coverage, of the field the robots actually see).  One shard per environment, written
-atomically: a rerun resumes.
+atomically as it arrives: a rerun resumes.  Environments run on scripts/executor.py (local
+processes, or a Dask cluster with --scheduler tcp://HOST:PORT).
 
     python scripts/generate_dataset.py --out data/lpac/bc --envs 48
 """
@@ -18,13 +19,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worke
 
 import argparse
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
-from world_sim.config import load_config  # noqa: E402
+from scripts.executor import ExecutorError, check_scheduler, local_copy, make_executor, share_file  # noqa: E402
+from world_sim.config import ConfigError, config_from_dict, read_toml  # noqa: E402
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
 
@@ -45,6 +46,7 @@ class Args:
     seed: int = 1000               # env e uses seed + e (held out: evaluate uses seeds < 1000)
     policy: str | None = None      # LPAC checkpoint for DAgger rollouts
     expert_prob: float = 0.0       # with --policy: chance per step that the expert drives
+    scheduler: str | None = None   # tcp://HOST:PORT: run on that Dask cluster (default: local processes)
 
 
 def parse_args() -> Args:
@@ -59,6 +61,15 @@ def parse_args() -> Args:
         raise SystemExit(f"--late-sample-every must be >= 1 with --late-from-step, got {args.late_sample_every}")
     if not 0.0 <= args.expert_prob <= 1.0:
         raise SystemExit(f"--expert-prob must be in [0, 1], got {args.expert_prob}")
+    if args.policy and not Path(args.policy).is_file():
+        raise SystemExit(f"--policy: LPAC checkpoint '{args.policy}' does not exist")
+    try:
+        if args.scheduler:
+            check_scheduler(args.scheduler)
+        if args.config:
+            read_toml(args.config)
+    except (ConfigError, ExecutorError) as exc:
+        raise SystemExit(str(exc)) from None
     return args
 
 
@@ -71,23 +82,28 @@ def record_steps(args: Args) -> set[int]:
     return steps
 
 
-def make_env_config(args: Args):
-    return load_config(args.config, {"fields.num_fields": args.fields, "fields.gaussians_per_field": args.gaussians,
-                                     "robots.num_robots": args.robots, "episode.num_steps": args.steps})
+def make_env_config(args: Args, tables: dict | None = None):
+    """The episode config: the --config file's tables (read by the caller) and these flags."""
+    tables = tables if tables is not None else ({} if args.config is None else read_toml(args.config))
+    return config_from_dict(tables).replace(**{
+        "fields.num_fields": args.fields, "fields.gaussians_per_field": args.gaussians,
+        "robots.num_robots": args.robots, "episode.num_steps": args.steps})
 
 
-def generate_env(job) -> str:
-    args, env = job
-    out = Path(args.out) / f"shard_{env:05d}.npz"
-    if out.exists():
-        return "skipped"
+def shard_path(args: Args, env: int) -> Path:
+    return Path(args.out) / f"shard_{env:05d}.npz"
+
+
+def generate_env(job) -> dict:
+    """One environment's samples on a worker; the config and the policy travel with the job."""
+    args, env, tables, policy_file = job
     import torch
     torch.set_num_threads(1)
-    cfg = make_env_config(args)
+    cfg = make_env_config(args, tables)
     policy = None
-    if args.policy:
+    if policy_file is not None:
         from robot_node.lpac import LpacPolicy
-        policy = LpacPolicy.load(args.policy, cfg)
+        policy = LpacPolicy.load(local_copy(policy_file), cfg)
     keep, samples = record_steps(args), []
 
     def record(s: LabelledStep):
@@ -99,23 +115,34 @@ def generate_env(job) -> str:
                                   wants_inputs=keep.__contains__)
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
     steps, inputs, adj, actions, pos = zip(*samples)
-    tmp = out.with_suffix(".tmp.npz")
-    np.savez(tmp, step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
-             actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)
-    os.replace(tmp, out)
-    return "written"
+    return dict(step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
+                actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)
+
+
+def write_shard(path: Path, shard: dict) -> None:
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **shard)
+    os.replace(tmp, path)           # atomic: a shard on disk is always whole
 
 
 def main():
     from tqdm import tqdm
     args = parse_args()
+    tables = {} if args.config is None else read_toml(args.config)
+    envs = range(args.first_env, args.first_env + args.envs)
+    todo = [e for e in envs if not shard_path(args, e).exists()]           # resume
+    try:
+        executor = make_executor(args.workers, args.scheduler)
+    except ExecutorError as exc:
+        raise SystemExit(str(exc)) from None
     Path(args.out).mkdir(parents=True, exist_ok=True)
-    jobs = [(args, e) for e in range(args.first_env, args.first_env + args.envs)]
-    written = skipped = 0
-    with get_context("spawn").Pool(args.workers) as pool:
-        for status in tqdm(pool.imap_unordered(generate_env, jobs), total=len(jobs), desc="envs"):
-            written += status == "written"
-            skipped += status == "skipped"
+    from scripts.generate_dataset import generate_env as job_fn     # by module name, not __main__ (Dask)
+    with executor as ex:
+        policy = share_file(ex, args.policy) if args.policy and todo else None
+        jobs = [(args, e, tables, policy) for e in todo]
+        for (_, e, _, _), shard in tqdm(ex.run(job_fn, jobs), total=len(jobs), desc="envs"):
+            write_shard(shard_path(args, e), shard)
+    written, skipped = len(todo), len(envs) - len(todo)
     shards = len(list(Path(args.out).glob("shard_*.npz")))
     print(f"envs_written={written} envs_skipped={skipped} shards={shards} out={args.out}")
 

@@ -49,6 +49,11 @@ class FieldsConfig:
 @dataclass(frozen=True)
 class RobotsConfig:
     num_robots: int = _f(32, "paper, Experiments: 32 robots", lo=1, hi=1024)
+    # In-process only (world_sim/position_noise.py); world_sim and the launcher refuse a non-zero value.
+    position_noise_std_m: float = _f(0.0, "choice (issue 18, experiment 7, beyond the paper; the LPAC work claims "
+                                     "robustness to it): std per axis of the Gaussian error of the positions the "
+                                     "robots and their maps see, drawn afresh each step; 0 = exact positions "
+                                     "(the paper's setting)", lo=0.0, hi=1e6)
 
 
 @dataclass(frozen=True)

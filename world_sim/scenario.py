@@ -25,6 +25,7 @@ class EpisodeSetup:
     world: World
     start_m: np.ndarray
     thresholds: np.ndarray | None = None
+    seed: int | None = None            # the seed it was drawn from (seeds the position noise's own stream)
 
     @classmethod
     def make(cls, cfg: Config, seed: int | None = None, formulation: str | None = None) -> "EpisodeSetup":
@@ -36,4 +37,4 @@ class EpisodeSetup:
         if (formulation or cfg.dual.formulation) == "constrained":
             n = cfg.fields.num_fields - (1 if cfg.dual.objective_field else 0)
             thresholds = sample_thresholds(rng, n, cfg.dual.constraint_mu, cfg.dual.constraint_std)
-        return cls(cfg, world, start, thresholds)
+        return cls(cfg, world, start, thresholds, seed)

@@ -40,6 +40,7 @@ from .config import Config
 from .effects import LogLine
 from .scenario import EpisodeSetup
 from .lockstep import Lockstep, LockstepError
+from .position_noise import refuse_on_ros
 from .stepper import WorldStepper
 
 MAX_COMMAND_SPEED_FACTOR = 1.0 + 1e-9     # commands above v_max are clipped (and counted)
@@ -87,6 +88,7 @@ class SimCore:
         n = self.n = cfg.robots.num_robots
         if not self.run_id:
             raise ValueError("world_sim needs a run id (it announces it)")
+        refuse_on_ros(cfg)
         self.rules = BusRules.from_config(cfg, self.run_id)
         self.num_steps = cfg.episode.num_steps
         self.lockstep = rt.lockstep

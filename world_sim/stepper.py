@@ -60,6 +60,14 @@ class WorldStepper:
             return raw
         return self.world.score(self.positions, live)[0]
 
+    def cells_at(self, positions_m: np.ndarray):
+        """(intervals, masses (M, N), centroids (M, N, 2)) of the Voronoi cells of other positions
+        (the robots' estimates under position noise), on the true fields; the episode's state is kept."""
+        res, size = self.cfg.world.resolution_m_per_px, self.cfg.world.size_px
+        intervals = cell_intervals(to_pixel_units(positions_m, res), size, size)
+        _, masses, centroids = self.world.geometry.evaluate(positions_m, intervals)
+        return intervals, masses, centroids
+
     def normalised(self, raw_costs: np.ndarray) -> np.ndarray:
         """J_m / J_ref: the costs the dual, the logs and the robots see."""
         return raw_costs / self.cost_ref

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from world_sim.config import Config, ConfigError, config_from_dict, dump_toml, flatten, read_toml
+from world_sim.position_noise import refuse_on_ros
 
 REPO = Path(__file__).resolve().parents[2]
 NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordinator.node",
@@ -232,6 +233,10 @@ def _config(spec: LaunchSpec, run_id: int) -> Config:
             cfg = cfg.replace(**{key: value})
         except ConfigError as exc:
             raise LaunchError(f"{flag}: {exc}") from None
+    try:
+        refuse_on_ros(cfg)
+    except ConfigError as exc:
+        raise LaunchError(f"--config: {exc}") from None
     return cfg
 
 

@@ -1,0 +1,158 @@
+"""One way to run many independent jobs: a local process pool (the default) or a Dask cluster.
+
+    with make_executor(workers=2, scheduler=None) as ex:     # or scheduler="tcp://HOST:PORT"
+        model = share_file(ex, "robot_node/models/lpac_cpu.pt")
+        for job, result in ex.run(fn, jobs):                 # in the order they finish
+            write(job, result)
+
+`fn` is a module-level function of the installed project (workers import it by name), takes one
+job and returns a picklable result.  The caller writes the results, so workers need no shared file
+system; a file the jobs need (an LPAC checkpoint) travels once per worker with ``share_file`` and
+is read back on the worker with ``local_copy``.  scripts/evaluate.py, scripts/generate_dataset.py
+and scripts/sweep.py run their jobs through this module.
+
+On Dask a job whose worker dies is run again on another one (the scheduler reschedules it), so
+a killed worker loses no job; a job that raises stops the run with that error, as locally.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import re
+import tempfile
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+SCHEDULER_RE = re.compile(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})")
+CONNECT_TIMEOUT_S = 20.0        # a scheduler that has not answered by then is not there
+
+
+class ExecutorError(RuntimeError):
+    """A scheduler address that is malformed or does not answer."""
+
+
+def check_scheduler(address: str) -> str:
+    m = SCHEDULER_RE.fullmatch(address or "")
+    if not m or not 0 < int(m.group(2)) < 65536:
+        raise ExecutorError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
+    return address
+
+
+def _call(fn: Callable, item):
+    index, job = item
+    return index, fn(job)
+
+
+class LocalPool:
+    """``workers`` spawned processes (spawn: no inherited state, as on a cluster)."""
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ExecutorError(f"--workers must be >= 1, got {workers}")
+        self.workers = workers
+
+    def share(self, value):
+        return value
+
+    def run(self, fn: Callable, jobs: Iterable) -> Iterator[tuple]:
+        jobs = list(jobs)
+        if not jobs:
+            return
+        with get_context("spawn").Pool(min(self.workers, len(jobs))) as pool:
+            for index, result in pool.imap_unordered(functools.partial(_call, fn), enumerate(jobs)):
+                yield jobs[index], result
+
+    def describe(self) -> str:
+        return f"local pool, {self.workers} worker(s)"
+
+    def close(self):
+        pass
+
+
+class DaskCluster:
+    """A running Dask distributed scheduler (``dask scheduler``) and its workers (``dask worker``)."""
+
+    def __init__(self, address: str, timeout_s: float = CONNECT_TIMEOUT_S):
+        check_scheduler(address)
+        from distributed import Client
+        try:
+            self.client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise ExecutorError(f"--scheduler {address}: no Dask scheduler answered within {timeout_s:g} s "
+                                f"({type(exc).__name__})") from None
+        self.address = address
+
+    def share(self, value):
+        """Send ``value`` to every worker once; jobs carry the returned future (resolved on the worker)."""
+        return self.client.scatter(value, broadcast=True, hash=False)
+
+    def run(self, fn: Callable, jobs: Iterable) -> Iterator[tuple]:
+        from distributed import as_completed
+        if fn.__module__ == "__main__":
+            raise ExecutorError(f"{fn.__name__} comes from __main__: import it from its module for Dask workers")
+        jobs = list(jobs)
+        if not jobs:
+            return
+        futures = self.client.map(fn, jobs, pure=False)     # pure=False: every job runs, none is deduplicated
+        index = {f.key: i for i, f in enumerate(futures)}
+        for future in as_completed(futures, loop=self.client.loop):
+            result = future.result()
+            future.release()                                 # the worker may drop it: we hold the result now
+            yield jobs[index[future.key]], result
+
+    def describe(self) -> str:
+        n = len(self.client.scheduler_info().get("workers", {}))
+        return f"Dask scheduler {self.address}, {n} worker(s) now"
+
+    def close(self):
+        self.client.close()
+
+
+class _Closing:
+    def __init__(self, ex):
+        self.ex = ex
+
+    def __enter__(self):
+        return self.ex
+
+    def __exit__(self, *exc):
+        self.ex.close()
+
+
+def make_executor(workers: int, scheduler: str | None = None, connect_timeout_s: float = CONNECT_TIMEOUT_S):
+    """The local pool, or the Dask cluster at ``scheduler``; use as a context manager.  The job
+    function must come from its module (``from scripts.x import fn``), not from ``__main__``: Dask
+    workers import it by name."""
+    return _Closing(DaskCluster(scheduler, connect_timeout_s) if scheduler else LocalPool(workers))
+
+
+# -- files the jobs need, sent with them (no shared file system) ---------------------------------
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def share_file(ex, path: str | Path) -> dict:
+    """{"sha256", "suffix", "data"}: the file's bytes, sent once per worker (a future on Dask)."""
+    data = Path(path).read_bytes()
+    return {"sha256": hashlib.sha256(data).hexdigest(), "suffix": Path(path).suffix, "data": ex.share(data)}
+
+
+def local_copy(shared: dict) -> Path:
+    """On the worker: the shared file, written once per machine under the temp folder, named by content."""
+    folder = Path(tempfile.gettempdir()) / "coverage-shared-files"
+    path = folder / (shared["sha256"] + shared["suffix"])
+    if path.is_file() and path.stat().st_size == len(shared["data"]):
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    if hashlib.sha256(shared["data"]).hexdigest() != shared["sha256"]:
+        raise ExecutorError(f"shared file {shared['sha256'][:12]}: bytes do not match their SHA-256")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(shared["data"])
+    os.replace(tmp, path)
+    return path
