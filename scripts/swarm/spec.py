@@ -22,6 +22,7 @@ from pathlib import Path
 
 from world_sim.bag import BAG_DIR  # --record's rosbag2: removed by --overwrite (its writer creates it)
 from world_sim.config import Config, ConfigError, config_from_dict, dump_toml, flatten, read_toml
+from world_sim.position_noise import refuse_on_ros
 
 REPO = Path(__file__).resolve().parents[2]
 NODE_MODULES = {"world_sim": "world_sim.node", "dual_coordinator": "dual_coordinator.node",
@@ -243,6 +244,10 @@ def _config(spec: LaunchSpec, run_id: int) -> Config:
             cfg = cfg.replace(**{key: value})
         except ConfigError as exc:
             raise LaunchError(f"{flag}: {exc}") from None
+    try:
+        refuse_on_ros(cfg)
+    except ConfigError as exc:
+        raise LaunchError(f"--config: {exc}") from None
     return cfg
 
 
