@@ -28,6 +28,7 @@
       comm_radius_m: 256.0
     dynamics:
       dt_s: 0.5
+      max_speed_m_per_s: 1.0    # with r_c, the side of the beacon cells (r_c + 2 v_max dt)
     episode:
       num_steps: 500
     dual:
@@ -40,3 +41,4 @@
 
     runtime:
       run_id: 0                 # 0 = bind the run id world_sim announces on /world/info
+      beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic

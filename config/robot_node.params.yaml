@@ -55,6 +55,7 @@
 
     # -- how the robot runs ------------------------------------------------------------------
     runtime:
+      beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic
       lockstep: true            # world_sim waits for every live robot's command each step
       round_timeout_s: 5.0      # a GNN round gives up on a silent peer after this
       first_round_timeout_s: 120.0

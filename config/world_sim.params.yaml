@@ -48,6 +48,7 @@
 
     # -- how the world steps -----------------------------------------------------------------
     runtime:
+      beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic
       lockstep: true            # wait for every live robot's command (bit-exact runs); false = real time
       rate_hz: 2.0              # real-time stepping rate (lockstep false)
       max_rate_hz: 0.0          # lockstep: no faster than this; 0 = as fast as the robots answer

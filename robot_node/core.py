@@ -38,6 +38,7 @@ from world_sim import bus_validation as bv
 from world_sim.config import Config
 from world_sim.effects import LogLine
 from world_sim.sensing import Observation, ObservationMaps
+from world_sim.beacon_cells import BeaconGrid, expected_peers
 from world_sim.weights_timing import weights_for_step
 from world_sim.world import goal_velocity
 
@@ -82,6 +83,11 @@ class Phase(Enum):
 class PublishBeacon:
     step: int
     position: np.ndarray
+    cell: int | None = None  # beacon_mode cells: the cell topic to publish on (the tick's)
+
+
+@dataclass(frozen=True)
+class BeaconCells: cells: frozenset   # beacon_mode cells: the cell topics to subscribe to, from now on
 
 
 @dataclass(frozen=True)
@@ -168,9 +174,13 @@ class RobotCore:
             self.widths = tuple(g.taps[0].in_features for g in gnn)
             self.delayed_width = sum(g.hops * g.taps[0].in_features for g in gnn)
         self.rules = bv.BusRules.from_config(cfg)
+        self.grid = BeaconGrid.from_config(cfg) if rt.beacon_mode == "cells" else None
+        self.beacon_cells: frozenset = frozenset()   # cells subscribed to (beacon_mode cells)
+        self.beacon_cells_step = -1                  # the step they last changed at
         self.rejections = bv.RejectionLog()
         self.dropped: Counter = Counter()
         self.missing_links: Counter = Counter()
+        self.io: Counter = Counter()       # messages in and out since the last step's trace line
         self.maps = ObservationMaps(cfg.fields.num_fields, cfg.world.size_px, cfg.sensing.local_map_px // 2)
         self.info: bv.Info | None = None
         # Inputs of the step pipeline, keyed by step (bounded, pruned as steps finish).
@@ -269,6 +279,7 @@ class RobotCore:
 
     @_until_bound
     def on_tick(self, msg, now: float) -> list:
+        self.io["world_in"] += 1
         tick = self._checked("world_sim", bv.check_tick(msg, self.rules))
         if tick is None:
             return self._done()
@@ -294,6 +305,7 @@ class RobotCore:
         return self._done()
 
     def on_pose(self, msg, now: float) -> list:
+        self.io["world_in"] += 1
         pose = self._checked("pose", bv.check_pose(msg, self.rules, stamped_by_sim=not self.external_pose))
         if pose is None:
             return self._done()
@@ -307,6 +319,7 @@ class RobotCore:
 
     @_until_bound
     def on_observation(self, msg, now: float) -> list:
+        self.io["world_in"] += 1
         obs = self._checked("observation", bv.check_observation(msg, self.rules, self.id))
         if obs is not None and self._window("observation", obs.step, "observation", self.newest_tick,
                                             bv.TICK_JUMP_STEPS):
@@ -318,6 +331,7 @@ class RobotCore:
 
     @_until_bound
     def on_weights(self, msg, now: float) -> list:
+        self.io["world_in"] += 1
         w = self._checked("dual_coordinator", bv.check_dual_weights(msg, self.rules))
         if w is None:
             return self._done()
@@ -337,6 +351,7 @@ class RobotCore:
 
     @_until_bound
     def on_beacon(self, msg, now: float) -> list:
+        self.io["beacons_in"] += 1
         j = int(msg.robot_id)
         source = bv.ns(j) if 0 <= j < self.n else \
             f"beacon sender {msg.sender!r}" if _ROBOT_NAME.fullmatch(msg.sender) else "beacon sender (malformed)"
@@ -358,6 +373,7 @@ class RobotCore:
 
     @_until_bound
     def on_packet(self, peer: int, msg, now: float) -> list:
+        self.io["packets_in"] += 1
         if peer not in self.subs:
             self.dropped["after_unsubscribe"] += 1      # queued before the subscription was dropped
             return self._done()
@@ -396,7 +412,8 @@ class RobotCore:
         if not self.ready:
             # Every live robot's beacon writer: all N at start, the tick's live robots for a robot that
             # (re)joins a running episode.
-            peers = len(self.ticks[max(self.ticks)].live) if self.ticks else self.n
+            # (beacon_mode cells: the cell topics are known from the first tick; the first round waits)
+            peers = 0 if self.grid is not None else len(self.ticks[max(self.ticks)].live) if self.ticks else self.n
             d = discovery
             if self.info is not None and min(d.tick, d.pose, d.observation, d.dual, d.cmd_vel) >= 1 \
                     and d.beacon >= peers:
@@ -418,10 +435,11 @@ class RobotCore:
         rt = self.cfg.runtime
         first = self.cur == 0 or (self.joined_at is not None and self.cur == self.joined_at)
         if self.phase is Phase.BEACON:
-            limit = rt.first_round_timeout_s if first else rt.round_timeout_s
+            # new cell subscriptions (and a peer's new cell writer) are still being matched: wait longer
+            limit = rt.first_round_timeout_s if first or self.beacon_cells_step == self.cur else rt.round_timeout_s
             if now - self.phase_t0 > limit:
                 heard = self.beacons.get(self.cur, {})
-                missing = [j for j in self.ticks[self.cur].live if j != self.id and j not in heard]
+                missing = [j for j in self._expected_beacons(self.cur) if j not in heard]
                 self._fx.append(Log("error", f"step {self.cur}: no beacon from robots {missing} within {limit} s; "
                                              f"acting without them"))
                 self.dropped["beacon_timeout"] += 1
@@ -521,13 +539,29 @@ class RobotCore:
         self.pos = (self.latest_pose if self.external_pose else self.poses[step]).copy()   # fixed for the step
         self._prune(step)
         self._prune_duals()
-        self._fx.append(PublishBeacon(step, self.pos.copy()))
+        cell = None
+        if self.grid is not None:
+            tick = self.ticks[step]
+            cell = tick.cells[tick.live.index(self.id)]
+            block = self.grid.block(cell)
+            if block != self.beacon_cells:
+                self.beacon_cells, self.beacon_cells_step = block, step
+                self._fx.append(BeaconCells(block))
+        self.io["beacons_out"] += 1
+        self._fx.append(PublishBeacon(step, self.pos.copy(), cell))
+
+    def _expected_beacons(self, step: int) -> list[int]:
+        """Whose beacon this step waits for: the live robots in its block of cells (or all of them)."""
+        tick = self.ticks[step]
+        if self.grid is None:
+            return [j for j in tick.live if j != self.id]
+        return expected_peers(self.id, tick.live, tick.cells, self.grid)
 
     def _beacons_done(self, now: float, force: bool = False) -> None:
         step = self.cur
         heard = self.beacons.get(step, {})
         live = set(self.ticks[step].live)
-        if not force and any(j not in heard for j in live if j != self.id):
+        if not force and any(j not in heard for j in self._expected_beacons(step)):
             return
         self.stats["beacon_s"].append(now - self.phase_t0)
         p = self.pos
@@ -587,6 +621,7 @@ class RobotCore:
             if loss and self.loss_rng.random() < loss:
                 self.dropped["injected_loss"] += 1      # lost on the radio: never published
                 continue
+            self.io["packets_out"] += 1
             self._fx.append(PublishPacket(pkt))
 
     def _finish_step(self, velocity: np.ndarray, now: float) -> None:
@@ -614,7 +649,9 @@ class RobotCore:
                "missing_links": {bv.ns(j): c for j, c in sorted(self.missing_links.items())},
                "bad_input": self.rejections.as_dict(),
                "map_seen_px": int(self.maps.seen.sum()),
-               "beacon_s": self.stats["beacon_s"][-1], "step_s": self.stats["step_s"][-1], "round_s": rounds}
+               "beacon_s": self.stats["beacon_s"][-1], "step_s": self.stats["step_s"][-1], "round_s": rounds,
+               "io": dict(self.io)}
+        self.io.clear()
         if self.trace_inputs and self.controller == "lpac":
             rec["input"] = self.last_input.ravel().tolist()
         return rec

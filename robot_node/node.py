@@ -82,9 +82,14 @@ class RobotNode(Node):
         self.sub_obs = self.create_subscription(FieldObservation, rc.robot_topic(robot, "observation"),
                                                 feed(self.core.on_observation), reader)
         self.sub_dual = self.create_subscription(DualWeights, rc.DUAL, feed(self.core.on_weights), reader)
-        self.sub_beacon = self.create_subscription(Beacon, rc.BEACON, feed(self.core.on_beacon),
-                                                   rc.input_qos(4 * n + 16))
-        self.pub_beacon = self.create_publisher(Beacon, rc.BEACON, rc.qos(2 * n + 4, latched=True))
+        self.beacon_qos, self.beacon_reader_qos = rc.qos(2 * n + 4, latched=True), rc.input_qos(4 * n + 16)
+        # beacon_mode all: one topic; cells: one per cell, subscribed as the core says (BeaconCells)
+        self.beacon_subs: dict = {}          # cell (None: the one topic) -> Subscription
+        self.beacon_pubs: dict = {}          # cell (None: the one topic) -> Publisher
+        if self.core.grid is None:
+            self.beacon_subs[None] = self.create_subscription(Beacon, rc.BEACON, feed(self.core.on_beacon),
+                                                              self.beacon_reader_qos)
+            self.beacon_pubs[None] = self.create_publisher(Beacon, rc.BEACON, self.beacon_qos)
         self.pub_gnn = self.create_publisher(GnnPacket, rc.robot_topic(robot, "gnn"), self.gnn_qos)
         self.stamped = rt.cmd_vel_type == "twist_stamped"
         self.pub_cmd = self.create_publisher(TwistStamped if self.stamped else Twist,
@@ -103,7 +108,8 @@ class RobotNode(Node):
     def _on_timer(self):
         d = rcore.Discovery(self.sub_tick.get_publisher_count(), self.sub_pose.get_publisher_count(),
                             self.sub_obs.get_publisher_count(), self.sub_dual.get_publisher_count(),
-                            self.sub_beacon.get_publisher_count(), self.pub_cmd.get_subscription_count(),
+                            sum(b.get_publisher_count() for b in self.beacon_subs.values()),
+                            self.pub_cmd.get_subscription_count(),
                             {j: s.get_publisher_count() for j, s in self.peer_subs.items()})
         self._apply(self.core.on_timer(time.monotonic(), d))
 
@@ -116,7 +122,13 @@ class RobotNode(Node):
                 b = Beacon(run_id=self.core.run_id, sender=rc.ns(self.id), robot_id=self.id, step=fx.step,
                            x_m=float(fx.position[0]), y_m=float(fx.position[1]))
                 self._stamp(b.header, fx.step, "world")
-                self.pub_beacon.publish(b)
+                self._beacon_publisher(fx.cell).publish(b)
+            elif isinstance(fx, rcore.BeaconCells):
+                for cell in set(self.beacon_subs) - fx.cells:
+                    self.destroy_subscription(self.beacon_subs.pop(cell))
+                for cell in sorted(fx.cells - set(self.beacon_subs)):
+                    self.beacon_subs[cell] = self.create_subscription(
+                        Beacon, self.core.grid.topic(cell), self._feed(self.core.on_beacon), self.beacon_reader_qos)
             elif isinstance(fx, rcore.PublishCommand):
                 self._publish_command(fx.step, fx.velocity)
             elif isinstance(fx, rcore.Subscribe):
@@ -137,6 +149,13 @@ class RobotNode(Node):
                     self.trace.flush()
             else:
                 raise TypeError(f"unknown effect {fx!r}")
+
+    def _beacon_publisher(self, cell):
+        """The writer of a cell's beacon topic, created the first time the robot is in that cell (kept:
+        a robot that comes back needs no new discovery)."""
+        if cell not in self.beacon_pubs:
+            self.beacon_pubs[cell] = self.create_publisher(Beacon, self.core.grid.topic(cell), self.beacon_qos)
+        return self.beacon_pubs[cell]
 
     def _stamp(self, header, step: int, frame: str) -> None:
         header.stamp.sec, header.stamp.nanosec = stamp_of_step(step, self.cfg.dynamics.dt_s)

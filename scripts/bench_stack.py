@@ -11,7 +11,15 @@ the same config: the cost of a step does not depend on the weights) and reports:
   discovery     process start to step 0 (every robot ready, endpoints matched), seconds
   memory        RSS and PSS per robot process (median), world_sim and dual_coordinator (MiB)
   degree        mean number of in-range neighbours (how much GNN traffic there is)
+  messages      per robot and step: beacons received, all messages received (beacons, GNN packets,
+                tick, pose, observation, dual weights) and sent (beacon, packets, command), from the traces
+  CPU           per step: world_sim's and a robot's (median; all threads, and its main thread alone:
+                the rest is DDS's threads)
+--beacons cells,all runs each N with the partitioned beacons and with the old all-to-all topic in the
+same call; --world-scale scales the world side with sqrt(N / 32) (the density of 32 robots).
 Writes OUT/bench.md and OUT/bench.json; the last line is key=value.
+
+    python scripts/bench_stack.py --robots 32,64,128 --beacons cells,all --world-scale --steps 30
 
     python scripts/bench_stack.py --robots 16 --compare-viz --repeats 3 --out runs/bench_viz
 
@@ -40,7 +48,7 @@ from world_sim.ros_common import set_parent_death_signal  # noqa: E402
 
 
 def _traces(out: Path, n: int):
-    rounds, beacons, degrees = [], [], []
+    rounds, beacons, degrees, io = [], [], [], []
     for i in range(n):
         for line in (out / f"robot_{i}.trace.jsonl").read_text().splitlines():
             r = json.loads(line)
@@ -49,21 +57,28 @@ def _traces(out: Path, n: int):
             rounds += r["round_s"]
             beacons.append(r["beacon_s"])
             degrees.append(len(r["neighbours"]))
-    return np.array(rounds), np.array(beacons), np.array(degrees)
+            io.append(r.get("io", {}))
+    return np.array(rounds), np.array(beacons), np.array(degrees), io
 
 
-def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "") -> dict:
+def _per_step(io: list, *keys) -> float:
+    """Mean over robots and steps of the messages counted under ``keys``."""
+    return float(np.mean([sum(r.get(k, 0) for k in keys) for r in io])) if io else float("nan")
+
+
+def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "",
+              beacons: str | None = None, config: str | None = None) -> dict:
     out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
-    spec = LaunchSpec(n, args.steps, "lpac", "fair", str(out), overwrite=True, config=args.config, model=model,
-                      spawn=args.spawn, no_progress=True, gnn=args.gnn, viz_rate_hz=viz_rate_hz)
+    spec = LaunchSpec(n, args.steps, "lpac", "fair", str(out), overwrite=True, config=config or args.config, model=model,
+                      spawn=args.spawn, no_progress=True, gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
     r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
     if r.returncode != 0:
         raise SystemExit(f"bench_stack: launch_swarm.py failed for N={n} (code {r.returncode}):\n{r.stderr[-3000:]}")
     s = json.loads((out / "launch_summary.json").read_text())
-    rounds, beacons, degrees = _traces(out, n)
+    rounds, beacon_s, degrees, io = _traces(out, n)
     mem = s["memory_kib"]
     cpu = s["cpu_ms_per_step"]
     robot_rss = [mem[f"robot_{i}"].get("rss_kib", np.nan) for i in range(n)]
@@ -71,7 +86,10 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
     row = {"robots": n, "steps": args.steps, "steps_per_s": s["steps_per_s"], "discovery_s": s["discovery_s"],
            "round_median_ms": float(np.median(rounds) * 1e3) if len(rounds) else None,
            "round_p99_ms": float(np.percentile(rounds, 99) * 1e3) if len(rounds) else None,
-           "beacon_median_ms": float(np.median(beacons) * 1e3),
+           "beacon_median_ms": float(np.median(beacon_s) * 1e3), "beacons": beacons or "config",
+           "beacons_in_per_step": _per_step(io, "beacons_in"),
+           "msgs_in_per_step": _per_step(io, "beacons_in", "packets_in", "world_in"),
+           "msgs_out_per_step": _per_step(io, "beacons_out", "packets_out") + 1.0,     # + the command
            "mean_degree": float(degrees.mean()),
            "robot_rss_mib": float(np.median(robot_rss) / 1024), "robot_pss_mib": float(np.median(robot_pss) / 1024),
            "world_sim_rss_mib": mem["world_sim"].get("rss_kib", 0) / 1024,
@@ -80,11 +98,24 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            "total_pss_mib": sum(m.get("pss_kib", 0) for m in mem.values()) / 1024,
            "world_sim_cpu_ms_per_step": cpu["world_sim"],
            "robot_cpu_ms_per_step": float(np.median([cpu[f"robot_{i}"] for i in range(n)])),
+           "robot_main_cpu_ms_per_step": float(np.median([s["main_thread_cpu_ms_per_step"][f"robot_{i}"]
+                                                          for i in range(n)])),
            # share of all cores busy in our processes during the steady steps (1.0: CPU-bound)
            "cpu_busy": sum(cpu.values()) * s["steps_per_s"] / 1e3 / os.cpu_count(),
            "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
     print(json.dumps(row), flush=True)
     return row
+
+
+def sized_config(cfg, n: int, out: Path):
+    """The config with the world side scaled by sqrt(N / 32), rounded to whole pixels; written to
+    OUT/config_n<N>.toml for the launcher."""
+    from world_sim.config import dump_toml
+    res = cfg.world.resolution_m_per_px
+    side = max(res, round(cfg.world.size_m * (n / 32) ** 0.5 / res) * res)
+    cfg = cfg.replace(**{"world.size_m": float(side)})
+    (out / f"config_n{n}.toml").write_text(dump_toml(cfg))
+    return cfg
 
 
 def compare_viz(n: int, args, model: str) -> dict:
@@ -106,6 +137,10 @@ def main():
     ap.add_argument("--gnn", default="exact", choices=("exact", "delayed"),
                     help="exact: the paper's L x K rounds per step (the target); delayed: one packet per step")
     ap.add_argument("--out", default="runs/bench_stack")
+    ap.add_argument("--beacons", default="cells", help="comma-separated beacon modes to run for each N "
+                    "(cells: partitioned, the default; all: the one all-to-all topic), e.g. cells,all")
+    ap.add_argument("--world-scale", action="store_true", help="world side x sqrt(N / 32): the density of 32 "
+                    "robots on the config's world at every N")
     ap.add_argument("--compare-viz", action="store_true", help="each N with the /viz topics off and on")
     ap.add_argument("--viz-rate-hz", type=float, default=1.0, help="--compare-viz: the rate when on")
     ap.add_argument("--repeats", type=int, default=2, help="--compare-viz: off/on pairs per N")
@@ -113,13 +148,19 @@ def main():
     if args.compare_viz and (args.repeats < 1 or not args.viz_rate_hz > 0):
         raise SystemExit("bench_stack: --repeats must be >= 1 and --viz-rate-hz > 0")
     sizes = [int(x) for x in args.robots.split(",")]
+    modes = [m.strip() for m in args.beacons.split(",") if m.strip()]
+    if not modes or set(modes) - {"cells", "all"}:
+        raise SystemExit(f"bench_stack: --beacons takes cells and/or all, got {args.beacons!r}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from robot_node.lpac import LpacPolicy
     from robot_node.registry import DEFAULT_MODEL
-    rows = []
+    rows, sized = [], {}
     for n in sizes:
         cfg = load_config(args.config, {"robots.num_robots": n})
+        if args.world_scale:                    # same density as 32 robots on the config's world
+            cfg = sized_config(cfg, n, out)
+            sized[n] = str(out / f"config_n{n}.toml")
         model = None
         if DEFAULT_MODEL.exists():
             try:
@@ -135,8 +176,9 @@ def main():
         if args.compare_viz:
             rows.append(compare_viz(n, args, model))
             continue
-        rows.append(bench_one(n, args, model))
-        rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+        for mode in modes:
+            rows.append(bench_one(n, args, model, tag=f"_{mode}", beacons=mode, config=sized.get(n)))
+            rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
     if args.compare_viz:
         (out / "bench_viz.json").write_text(json.dumps(rows, indent=2))
         print("| robots | steps/s viz off (runs) | steps/s viz on (runs) | on / off |\n|---|---|---|---|")
@@ -148,23 +190,27 @@ def main():
             f"viz_ratio_{r['robots']}={r['ratio']:.3f}" for r in rows))
         return
     (out / "bench.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| robots | steps/s | round median (ms) | round p99 (ms) | beacon median (ms) | mean degree | "
-             "discovery (s) | CPU per step: world_sim / robot (ms) | cores busy | robot RSS / PSS (MiB) | "
-             "world_sim PSS (MiB) | total PSS (MiB) |",
+    lines = ["| robots | beacons | steps/s | round median / p99 (ms) | beacon median (ms) | mean degree | "
+             "beacons in / msgs in / msgs out per robot-step | discovery (s) | CPU per step: world_sim / robot "
+             "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
     for r in rows:
-        lines.append(f"| {r['robots']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} | {f(r['round_p99_ms'])} | "
-                     f"{r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | {r['discovery_s']:.1f} | "
-                     f"{r['world_sim_cpu_ms_per_step']:.0f} / {r['robot_cpu_ms_per_step']:.0f} | {r['cpu_busy']:.0%} | "
-                     f"{r['robot_rss_mib']:.0f} / {r['robot_pss_mib']:.0f} | {r['world_sim_pss_mib']:.0f} | "
-                     f"{r['total_pss_mib']:.0f} |")
+        lines.append(f"| {r['robots']} | {r['beacons']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
+                     f"{f(r['round_p99_ms'])} | {r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | "
+                     f"{r['beacons_in_per_step']:.1f} / {r['msgs_in_per_step']:.1f} / {r['msgs_out_per_step']:.1f} | "
+                     f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "
+                     f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | {r['cpu_busy']:.0%} | "
+                     f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} |")
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    print(f"gnn={args.gnn} " + " ".join(f"steps_per_s_{r['robots']}={r['steps_per_s']:.2f}" for r in rows) + " "
-          + " ".join(f"discovery_s_{r['robots']}={r['discovery_s']:.1f}" for r in rows) + " "
-          + " ".join(f"round_p50_ms_{r['robots']}={f(r['round_median_ms'])}" for r in rows))
+    print(f"gnn={args.gnn} " + " ".join(
+        f"steps_per_s_{r['robots']}_{r['beacons']}={r['steps_per_s']:.2f} "
+        f"discovery_s_{r['robots']}_{r['beacons']}={r['discovery_s']:.1f} "
+        f"robot_cpu_ms_{r['robots']}_{r['beacons']}={r['robot_cpu_ms_per_step']:.1f} "
+        f"beacons_in_{r['robots']}_{r['beacons']}={r['beacons_in_per_step']:.1f}" for r in rows))
 
 
 if __name__ == "__main__":

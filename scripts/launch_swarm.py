@@ -30,8 +30,10 @@ ROS_DOMAIN_ID unless the environment sets one.  --spawn fork (default) forks eve
 pre-imported process (scripts/swarm/fork_server.py); --spawn exec starts `python -m <package>.node`,
 or with --ros-prefix PREFIX the ROS executables of a colcon install (PREFIX/<package>/lib/<package>/...,
 what `ros2 run` starts; source PREFIX/setup.bash first).
---network lan --peers 10.77.0.0/24 gives every node the LAN profile of its host instead (OUT/dds/,
-scripts/swarm/lan.py); --netns NS=process,... starts those nodes in network namespace NS.
+--discovery server starts a Fast DDS Discovery Server on 127.0.0.1 first and makes every node its
+client (scripts/swarm/discovery.py).  --network lan --peers 10.77.0.0/24 gives every node the LAN
+profile of its host instead (OUT/dds/, scripts/swarm/lan.py); --netns NS=process,... starts those
+nodes in network namespace NS.
 """
 from __future__ import annotations
 
@@ -50,7 +52,7 @@ from pathlib import Path  # noqa: E402
 from scripts import ros_env  # noqa: E402
 from scripts.swarm import domain, shm  # noqa: E402
 from scripts.swarm.spec import REPO, LaunchError, LaunchSpec, Resolved, prepare_out, resolve  # noqa: E402
-from scripts.swarm.supervisor import Supervisor, cpu_s, memory_kib, teardown_hung  # noqa: E402
+from scripts.swarm.supervisor import Supervisor, cpu_s, main_thread_cpu_s, memory_kib, teardown_hung  # noqa: E402
 from world_sim.atomic_file import write_json_atomic  # noqa: E402
 from world_sim.bag import merge_summary as merge_bag_summary  # noqa: E402
 from world_sim.recorder import merge_summary  # noqa: E402
@@ -101,7 +103,8 @@ class Run:
         self.r, self.spec, self.out, self.env, self.host_envs = r, r.spec, r.out, env, host_envs or {}
         s = self.spec
         self.summary = {"robots": s.robots, "steps": s.steps, "controller": s.controller, "formulation": s.formulation,
-                        "spawn": s.spawn, "network": s.network, "domain_id": int(env["ROS_DOMAIN_ID"]),
+                        "spawn": s.spawn, "network": s.network, "discovery": s.discovery,
+                        "domain_id": int(env["ROS_DOMAIN_ID"]),
                         "run_id": r.run_id, "ros_prefix": s.ros_prefix or None,
                         "executables": {p.name: p.executable or f"python -m {p.module}" for p in r.processes},
                         "launcher_pid": os.getpid(), "lockstep": r.cfg.runtime.lockstep,
@@ -110,6 +113,7 @@ class Run:
                         "rows_written": 0, "last_step": -1, "heartbeat_s": None,
                         "foreign_publishers": [], "recorder": {}}
         self.sup: Supervisor | None = None
+        self.discovery_server = None
         self.rec: dict = {}
         self.bar = None
 
@@ -132,6 +136,12 @@ class Run:
 
     def start(self) -> None:
         s = self.spec
+        if s.discovery == "server":            # before any node: each one is its client from the start
+            from scripts.swarm.discovery import DiscoveryServer
+            self.discovery_server = DiscoveryServer(self.out / "logs" / "discovery_server.log", self.env)
+            address = self.discovery_server.start()
+            self.env["ROS_DISCOVERY_SERVER"] = os.environ["ROS_DISCOVERY_SERVER"] = address
+            self.summary["discovery_server"] = {"address": address, "pid": self.discovery_server.popen.pid}
         forker = None
         if s.spawn == "fork":
             from scripts.swarm.fork_server import ForkServer
@@ -180,7 +190,7 @@ class Run:
                     self.bar.update(max(rows - 1, 0) - self.bar.n)
                     self.bar.set_postfix(max_cost=f"{self.rec['final_max_cost']:.3f}")
                 if rows >= 2 and not cpu_at_step1:
-                    cpu_at_step1 = {c.name: cpu_s(c.pid) for c in self.sup.children}
+                    cpu_at_step1 = {c.name: (cpu_s(c.pid), main_thread_cpu_s(c.pid)) for c in self.sup.children}
             self.watch_children(rows)
             if rows == 0 and now - self.t_spawn > rt.start_timeout_s:
                 raise LaunchError(f"step 0 not reached {rt.start_timeout_s:.0f} s after start (discovery "
@@ -205,8 +215,12 @@ class Run:
         su["steps_per_s"] = (_read_json(self.out / "world_sim_summary.json") or {}).get("steps_per_s") \
             or su["rows_per_s"]
         su["memory_kib"] = {c.name: memory_kib(c.pid) for c in children}
-        su["cpu_ms_per_step"] = {c.name: 1e3 * (cpu_s(c.pid) - cpu_at_step1.get(c.name, float("nan"))) / span[1]
+        nan2 = (float("nan"), float("nan"))
+        su["cpu_ms_per_step"] = {c.name: 1e3 * (cpu_s(c.pid) - cpu_at_step1.get(c.name, nan2)[0]) / span[1]
                                  for c in children}
+        # the main thread (executor and callbacks); the rest of cpu_ms_per_step is DDS's threads
+        su["main_thread_cpu_ms_per_step"] = {
+            c.name: 1e3 * (main_thread_cpu_s(c.pid) - cpu_at_step1.get(c.name, nan2)[1]) / span[1] for c in children}
         su["final_max_cost"] = self.rec["final_max_cost"]
         su["dead_robots"] = [c.name for c in children if c.proc.kind in ("robot", "standin") and c.poll() is not None]
         su["stop_reason"] = "completed"
@@ -216,6 +230,8 @@ class Run:
         if self.bar is not None:
             self.bar.close()
         exits = self.sup.stop(last=("bag",)) if self.sup is not None else {}   # the bag hears everyone's last
+        if self.discovery_server is not None:   # after the nodes: they may still talk while they stop
+            self.summary["discovery_server"]["exit"] = self.discovery_server.stop()
         self.poll_recorder()                       # its final summary, written at its exit
         bag = _read_json(self.out / "bag_summary.json")
         if bag is not None and bag.get("run_id") == self.r.run_id:

@@ -64,9 +64,12 @@ def main() -> int:
     node.create_subscription(WorldInfo, rc.WORLD_INFO, lambda m: state.__setitem__("info", m) if m.run_id and
                              m.num_robots == n and state["info"] is None else None, rc.qos(1, latched=True))
 
+    genuine = {}                                        # step -> world_sim's tick (replayed later)
+
     def on_tick(m):
         if state["info"] is not None and m.run_id == state["info"].run_id and m.step <= m.num_steps < 2**31:
             state["step"], state["num_steps"] = max(state["step"], int(m.step)), int(m.num_steps)
+            genuine.setdefault(int(m.step), m)
 
     node.create_subscription(StepTick, rc.TICK, on_tick, rc.qos(1, latched=True))
 
@@ -85,6 +88,15 @@ def main() -> int:
         m.features = array.array("f", [value] * width)
         return m
 
+    cell_pubs = {}
+
+    def cell_beacons():
+        """A publisher on every beacon cell topic the graph shows (runtime.beacon_mode cells)."""
+        for name, _ in node.get_topic_names_and_types():
+            if name.startswith("/swarm/beacon/cell_") and name not in cell_pubs:
+                cell_pubs[name] = node.create_publisher(Beacon, name, q)
+        return list(cell_pubs.values())
+
     def flood(t):
         info = state["info"]
         rid, other, mid, m, s = info.run_id, info.run_id ^ 0x5A5A5A5A, info.size_m / 2, info.num_fields, t + 1
@@ -102,12 +114,15 @@ def main() -> int:
         for msg in bad_info:
             pub["info"].publish(msg)
         ns, everyone = state["num_steps"], list(range(n))
-        for msg in (StepTick(run_id=rid, step=1_000_000_000, num_steps=ns, live=everyone),
-                    StepTick(run_id=rid, step=s, num_steps=2**31, live=everyone),
-                    StepTick(run_id=rid, step=s, num_steps=ns, live=[n + 5]),
-                    StepTick(run_id=rid, step=max(t - 2, 0), num_steps=ns, live=everyone),   # the past
-                    StepTick(run_id=other, step=s, num_steps=ns, live=everyone)):
+        zeros = [0] * n                                 # plausible beacon cells (runtime.beacon_mode cells)
+        for msg in (StepTick(run_id=rid, step=1_000_000_000, num_steps=ns, live=everyone, cells=zeros),
+                    StepTick(run_id=rid, step=s, num_steps=2**31, live=everyone, cells=zeros),
+                    StepTick(run_id=rid, step=s, num_steps=ns, live=[n + 5], cells=[0]),
+                    StepTick(run_id=rid, step=s, num_steps=ns, live=everyone, cells=[10**6] * n),
+                    StepTick(run_id=other, step=s, num_steps=ns, live=everyone, cells=zeros)):
             pub["tick"].publish(stamp(msg, 0))
+        if t >= 2 and t - 2 in genuine:                 # a replay of a past tick (a fabricated plausible one
+            pub["tick"].publish(genuine[t - 2])         # is a lie no validator can catch: docs, trust model)
         nan = math.nan
         for msg in (CoverageCosts(run_id=rid, step=s, costs=[nan] * m, max_cost=nan, live_robots=n,
                                   positions_m=[mid] * 2 * n, live=list(range(n))),
@@ -135,6 +150,8 @@ def main() -> int:
                   Beacon(run_id=rid, sender="robot_1", robot_id=1, step=1_000_000, x_m=mid, y_m=mid),
                   Beacon(run_id=other, sender="robot_1", robot_id=1, step=s, x_m=mid, y_m=mid)):
             pub["beacon"].publish(stamp(b, 0))
+            for cell_pub in cell_beacons():                # the cell topics the robots listen on
+                cell_pub.publish(stamp(b, 0))
         for i in range(n):
             me = f"robot_{i}"
             for p in (packet(rid, me, s, w + 3), packet(rid, me, s, w, nan), packet(rid, me, s, w, math.inf),

@@ -125,7 +125,7 @@ def test_flood_of_invalid_messages_changes_nothing_and_every_rejection_is_counte
     robots = _kinds(_robot_rejections(flooded))
     for kind in ("foreign_run", "config_mismatch", "step_out_of_range", "bad_live_set", "wrong_length",
                  "non_finite", "spoofed_sender", "unknown_sender", "outside_world", "bad_round", "wrong_size",
-                 "off_grid_stamp", "bad_weights", "bad_schedule"):
+                 "off_grid_stamp", "bad_weights", "bad_schedule", "bad_cells"):
         assert robots.get(kind, 0) > 0, (kind, robots)
     world = _kinds(_summary(flooded, "world_sim_summary.json")["bad_input"])
     for kind in ("foreign_run", "unknown_sender", "spoofed_sender", "bad_status", "non_finite_velocity",

@@ -47,12 +47,18 @@ def test_world_info_binds_and_a_changed_one_is_rejected():
 @pytest.mark.parametrize("kw,want", [({}, "ok"), ({"run_id": 9}, "foreign_run"), ({"step": 10**9}, "step_out_of_range"),
                                      ({"num_steps": 2**31}, "config_mismatch"), ({"live": []}, "bad_live_set"),
                                      ({"live": [2, 1]}, "bad_live_set"), ({"live": [0, 0]}, "bad_live_set"),
-                                     ({"live": [N]}, "bad_live_set")])
+                                     ({"live": [N]}, "bad_live_set"), ({"cells": []}, "bad_cells"),
+                                     ({"cells": [0]}, "bad_cells"), ({"cells": [0, RULES.beacon_cells]}, "bad_cells")])
 def test_tick(kw, want):
-    assert kind(bv.check_tick(StepTick(**({"run_id": RUN, "step": 3, "num_steps": 50, "live": [0, 1]} | kw)),
-                              RULES)) == want
-    assert kind(bv.check_tick(StepTick(run_id=RUN, step=3, num_steps=50, live=[0]), bv.BusRules.from_config(CFG, 0))) \
-        == "unbound_run"
+    base = {"run_id": RUN, "step": 3, "num_steps": 50, "live": [0, 1], "cells": [0, RULES.beacon_cells - 1]}
+    assert RULES.beacon_cells == 1                            # 257 m cells (r_c + margin) on 256 m: one
+    assert kind(bv.check_tick(StepTick(**(base | kw)), RULES)) == want
+    assert kind(bv.check_tick(StepTick(run_id=RUN, step=3, num_steps=50, live=[0], cells=[0]),
+                              bv.BusRules.from_config(CFG, 0))) == "unbound_run"
+    one_topic = bv.BusRules.from_config(CFG.replace(**{"runtime.beacon_mode": "all"}), RUN)
+    assert one_topic.beacon_cells == 0
+    assert kind(bv.check_tick(StepTick(**(base | {"cells": []})), one_topic)) == "ok"
+    assert kind(bv.check_tick(StepTick(**base), one_topic)) == "bad_cells"
 
 
 def _pose(x, y, sec=1, nanosec=0):

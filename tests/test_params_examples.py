@@ -27,7 +27,7 @@ EXAMPLES = {"world_sim": REPO / "config" / "world_sim.params.yaml",
 # The keys every node checks the bus against (BusRules, but the run id): equal in every example.
 SHARED = ("robots.num_robots", "fields.num_fields", "world.size_m", "world.resolution_m_per_px",
           "comm.comm_radius_m", "dynamics.dt_s", "episode.num_steps", "dual.period_steps", "dual.formulation",
-          "sensing.sensor_window_px", "dual.objective_field")
+          "sensing.sensor_window_px", "dual.objective_field", "runtime.beacon_mode", "dynamics.max_speed_m_per_s")
 
 
 def _options(kind: str) -> dict:
@@ -107,7 +107,8 @@ def test_every_example_key_is_a_real_parameter_with_a_valid_value(kind):
 
 
 def test_examples_agree_on_the_keys_every_node_checks():
-    assert len(SHARED) == len([f for f in BusRules.__dataclass_fields__ if f != "run_id"])
+    # BusRules' beacon_cells derives from two keys of their own (beacon_mode, max speed) and shared ones
+    assert len(SHARED) == len([f for f in BusRules.__dataclass_fields__ if f != "run_id"]) + 1
     loaded = {kind: _load(p) for kind, p in EXAMPLES.items()}
     for name in SHARED:
         got = {kind: v.get(name, "<missing>") for kind, v in loaded.items()}

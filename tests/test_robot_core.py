@@ -17,6 +17,7 @@ from robot_node.lpac import LpacPolicy
 from world_sim import bus_validation as bv
 from world_sim.config import load_config
 from world_sim.scenario import EpisodeSetup
+from world_sim.beacon_cells import BeaconGrid
 from world_sim.lockstep import stamp_of_step
 from world_sim.sensing import ObservationMaps, position_to_pixel, sense
 from world_sim.world import comm_adjacency, goal_velocity, integrate
@@ -49,8 +50,12 @@ def info_msg(cfg, run_id=RUN, **overrides):
     return WorldInfo(**{**fields, **overrides})
 
 
-def tick_msg(step, live=tuple(range(N)), run_id=RUN, num_steps=STEPS):
-    return StepTick(run_id=run_id, step=step, num_steps=num_steps, live=list(live), lockstep=True)
+def tick_msg(step, live=tuple(range(N)), run_id=RUN, num_steps=STEPS, positions=START, cfg=None):
+    """world_sim's tick; with beacon_mode cells (the default) it lists each live robot's beacon cell."""
+    cfg = cfg or _cfg()
+    cells = [] if cfg.runtime.beacon_mode != "cells" else [0] * len(live) if not set(live) <= set(range(N)) \
+        else BeaconGrid.from_config(cfg).cells_of(np.asarray(positions)[list(live)]).tolist()
+    return StepTick(run_id=run_id, step=step, num_steps=num_steps, live=list(live), lockstep=True, cells=cells)
 
 
 def pose_msg(cfg, step, p):
@@ -102,15 +107,23 @@ class Swarm:
         self.cores = {i: rcore.RobotCore(cfg, i, controller, policy, trace_inputs=True, now=now) for i in robots}
         self.effects = {i: [] for i in self.cores}
         self.lambdas = np.full(cfg.fields.num_fields, 1.0 / cfg.fields.num_fields)
+        self.beacon_log = []           # (sender, PublishBeacon): every beacon, for late cell subscribers
 
     def deliver(self, i, effects):
-        """Record core i's effects and carry out its beacons and packets (breadth first)."""
+        """Record core i's effects and carry out its beacons and packets (breadth first); a beacon on a
+        cell topic reaches the cores subscribed to that cell."""
         queue = [(i, e) for e in effects]
         while queue:
             src, e = queue.pop(0)
             self.effects[src].append(e)
+            if isinstance(e, rcore.PublishBeacon):
+                self.beacon_log.append((src, e))
+            elif isinstance(e, rcore.BeaconCells):       # latched: a new reader gets the writers' history
+                c = self.cores[src]
+                queue += [(src, x) for s, b in self.beacon_log if b.cell in e.cells and b.step >= (c.cur or 0)
+                          for x in c.on_beacon(beacon_msg(s, b.step, b.position), self.now)]
             for j, c in self.cores.items():
-                if isinstance(e, rcore.PublishBeacon):
+                if isinstance(e, rcore.PublishBeacon) and (e.cell is None or e.cell in c.beacon_cells):
                     queue += [(j, x) for x in c.on_beacon(beacon_msg(src, e.step, e.position), self.now)]
                 elif isinstance(e, rcore.PublishPacket) and j != src and src in c.subs and not self.drop(src, j):
                     queue += [(j, x) for x in c.on_packet(src, packet_msg(e.packet), self.now)]
@@ -127,7 +140,7 @@ class Swarm:
     def world_step(self, step, positions, live=tuple(range(N)), observe=True):
         """world_sim's messages of one step, in its publishing order: tick, pose, observation."""
         for i in self.cores:
-            self.feed(i, "on_tick", tick_msg(step, live))
+            self.feed(i, "on_tick", tick_msg(step, live, positions=positions, cfg=self.cfg))
         for i in self.cores:
             self.feed(i, "on_pose", pose_msg(self.cfg, step, positions[i]))
         for i in self.cores:
@@ -148,7 +161,10 @@ class Swarm:
 
 # -- readiness ---------------------------------------------------------------------------------------
 def test_ready_only_with_world_info_and_every_endpoint_matched():
-    cfg = _cfg()
+    cells = rcore.RobotCore(_cfg(), 0, "dcvt")        # beacon_mode cells: no beacon writer is known yet
+    cells.on_world_info(info_msg(_cfg()), 1.0)
+    assert of(cells.on_timer(2.0, rcore.Discovery(1, 1, 1, 1, 0, 1)), rcore.AnnounceReady)
+    cfg = _cfg(**{"runtime.beacon_mode": "all"})         # one topic: every robot's beacon writer
     c = rcore.RobotCore(cfg, 0, "dcvt")
     assert not of(c.on_timer(1.0, FULL), rcore.AnnounceReady)           # no WorldInfo yet
     c.on_world_info(info_msg(cfg), 1.0)
@@ -215,7 +231,7 @@ def test_lockstep_dcvt_steps_equal_the_in_process_controller_bit_for_bit():
     assert tr[0]["neighbours"] == [1] and tr[0]["subs"] == [1] and tr[0]["weights"] == sw.lambdas.tolist()
     assert set(tr[0]) >= {"step", "pos", "neighbours", "subs", "max_sub_dist", "sub_created", "sub_dropped",
                           "used_packets", "dropped", "weights", "action", "missing_links", "bad_input",
-                          "map_seen_px", "beacon_s", "step_s", "round_s"}
+                          "map_seen_px", "beacon_s", "step_s", "round_s", "io"}
     assert all(c.phase is rcore.Phase.IDLE and c.last_done == 2 for c in sw.cores.values())
 
 
@@ -252,8 +268,19 @@ def test_lockstep_waits_for_the_due_dual_update_and_the_wait_timeout_keeps_the_l
     assert sw2.traces(0)[10]["weights"] == new.tolist() and "dual_wait_timeout" not in sw2.traces(0)[10]["dropped"]
 
 
+def test_beacon_cells_wait_only_for_the_robots_in_the_block():
+    sw = Swarm(_cfg(), robots=(0, 1))            # robot 2 is live but silent, two cells away
+    sw.start()
+    sw.world_step(0, START)
+    assert list(sw.commands(0)) == [0] and sw.traces(0)[0]["neighbours"] == [1]
+    # weights, tick, pose, observation; its own beacon and robot 1's (robot 2's cell is not subscribed)
+    assert sw.traces(0)[0]["io"] == {"world_in": 4, "beacons_out": 1, "beacons_in": 2}
+    # 97 m cells (r_c + 2 v_max dt) on the 256 m world: 3 x 3; robot 0 in cell 0 (corner), robot 1 in cell 1
+    assert sw.cores[0].beacon_cells == {0, 1, 3, 4} and sw.cores[1].beacon_cells == {0, 1, 2, 3, 4, 5}
+
+
 def test_beacon_timeout_acts_without_the_silent_robot():
-    cfg = _cfg()
+    cfg = _cfg(**{"runtime.beacon_mode": "all"})
     sw = Swarm(cfg, robots=(0, 1))               # robot 2 is live but its process is silent
     sw.start()
     sw.world_step(0, START)
@@ -364,14 +391,14 @@ def test_marked_dead_robot_announces_ready_again_rate_limited():
     sw.feed(0, "on_pose", pose_msg(cfg, 12, START[0]))
     sw.feed(0, "on_observation", obs_msg(cfg, sw.fields, 0, 12, START[0])[0])
     sw.feed(0, "on_weights", weights_msg(cfg, 1, sw.lambdas))
-    assert c.phase is rcore.Phase.BEACON                            # waits for robots 1 and 2
+    assert c.phase is rcore.Phase.BEACON                            # waits for robot 1 (2: another block)
     for j in (1, 2):
         sw.feed(0, "on_beacon", beacon_msg(j, 12, START[j]))
     assert list(sw.commands(0)) == [12]
 
 
 def test_real_time_aborts_a_step_when_a_newer_tick_comes():
-    cfg = _cfg(**{"runtime.lockstep": False})
+    cfg = _cfg(**{"runtime.lockstep": False, "runtime.beacon_mode": "all"})
     sw = Swarm(cfg, robots=(0, 1))                # robot 2 silent: step 3 cannot finish its beacon round
     sw.start()
     sw.world_step(3, START)

@@ -48,13 +48,20 @@ class BusRules:
     sensor_window_px: int
     objective_field: bool
     run_id: int = 0           # 0: not bound yet (only WorldInfo is accepted then)
+    beacon_cells: int = 0     # cells of the beacon grid (runtime.beacon_mode cells); 0: one beacon topic
 
     @classmethod
     def from_config(cls, cfg: Config, run_id: int | None = None) -> "BusRules":
         return cls(cfg.robots.num_robots, cfg.fields.num_fields, cfg.world.size_m, cfg.world.resolution_m_per_px,
                    cfg.comm.comm_radius_m, cfg.dynamics.dt_s, cfg.episode.num_steps, cfg.dual.period_steps,
                    cfg.dual.formulation, cfg.sensing.sensor_window_px, cfg.dual.objective_field,
-                   cfg.runtime.run_id if run_id is None else int(run_id))
+                   cfg.runtime.run_id if run_id is None else int(run_id),
+                   beacon_cells=_beacon_cells(cfg))
+
+
+def _beacon_cells(cfg: Config) -> int:
+    from .beacon_cells import BeaconGrid
+    return BeaconGrid.from_config(cfg).num_cells if cfg.runtime.beacon_mode == "cells" else 0
 
 
 class RejectionLog:
@@ -222,6 +229,7 @@ class Tick:
     num_steps: int
     live: tuple[int, ...]
     lockstep: bool
+    cells: tuple[int, ...] = ()   # beacon cell of each live robot (runtime.beacon_mode cells)
 
 
 @_of_this_run
@@ -235,7 +243,13 @@ def check_tick(msg, rules: BusRules) -> Tick | Rejection:
     if not live or any(not 0 <= j < rules.num_robots for j in live) or list(live) != sorted(set(live)):
         return Rejection("bad_live_set", f"tick {step} lists live robots {list(live)[:16]} (ascending, unique, "
                          f"in 0..{rules.num_robots - 1}, at least one)")
-    return Tick(step, int(msg.num_steps), live, bool(msg.lockstep))
+    cells = tuple(int(c) for c in msg.cells)
+    if rules.beacon_cells and (len(cells) != len(live) or any(not 0 <= c < rules.beacon_cells for c in cells)):
+        return Rejection("bad_cells", f"tick {step} lists beacon cells {list(cells)[:16]}: one per live robot, "
+                         f"each in 0..{rules.beacon_cells - 1}")
+    if not rules.beacon_cells and cells:
+        return Rejection("bad_cells", f"tick {step} lists beacon cells, this run has one beacon topic")
+    return Tick(step, int(msg.num_steps), live, bool(msg.lockstep), cells)
 
 
 @dataclass(frozen=True)

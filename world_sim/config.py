@@ -145,6 +145,9 @@ class RuntimeConfig:
                                    lo=0.0, lo_open=True, hi=86400.0)
     run_id: int = _f(0, "choice: the launch's random run identity; 0 = bound at the first valid WorldInfo",
                      lo=0, hi=2**63 - 1)
+    beacon_mode: str = _f("cells", "choice: beacons on the topic of the sender's cell, heard by the 3 x 3 block "
+                          "around it (world_sim/beacon_cells.py); all = one topic for every robot",
+                          choices=("cells", "all"))
     viz_rate_hz: float = _f(1.0, "choice: world_sim's latched RViz/Foxglove topics (/viz/*) at most this often; "
                             "0 = none", lo=0.0, hi=100.0)
     viz_cell_m: float = _f(8.0, "choice: cell side of the /viz OccupancyGrids (1024 m world: 128 x 128 cells)",

@@ -135,7 +135,7 @@ class WorldSimNode(Node):
         self.pub_clock.publish(clock)
         live = [int(i) for i in np.flatnonzero(s.live)]
         tick = StepTick(run_id=rid, step=s.step, num_steps=cfg.episode.num_steps, live=live,
-                        lockstep=cfg.runtime.lockstep)
+                        lockstep=cfg.runtime.lockstep, cells=s.cells)
         tick.header.stamp = clock.clock
         self.pub_tick.publish(tick)
         # Poses first (small): robots start the beacon round on tick + pose while observations go out.

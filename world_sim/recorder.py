@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from fnmatch import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ class Row:
     live: tuple[int, ...]
 
 
+BEACON_CELL_TOPICS = "/swarm/beacon/cell_*"   # runtime.beacon_mode cells: one topic per cell
 UNNAMED = "_NODE_NAME_UNKNOWN_"     # rmw's name for an endpoint whose node is not known (yet, or raw DDS)
 
 
@@ -41,7 +43,8 @@ def expected_publishers(num_robots: int) -> dict[str, dict[str, int]]:
     robots = {f"/robot_{i}/robot_node": 1 for i in range(num_robots)}
     world = {"/world_sim": 1}
     return {"/world/info": world, "/world/tick": world, "/coverage/costs": world,
-            "/coverage/dual_weights": {"/dual_coordinator": 1}, "/swarm/beacon": robots, "/swarm/status": robots}
+            "/coverage/dual_weights": {"/dual_coordinator": 1}, "/swarm/beacon": robots, "/swarm/status": robots,
+            BEACON_CELL_TOPICS: robots}
 
 
 def foreign_publishers(publishers: dict[str, list[str]], expected: dict[str, dict[str, int]]) -> list[dict]:
@@ -49,7 +52,8 @@ def foreign_publishers(publishers: dict[str, list[str]], expected: dict[str, dic
     this run's, or more publishers under one of our names (a second world_sim), is foreign."""
     out = []
     for topic, names in sorted(publishers.items()):
-        want = expected.get(topic, {})
+        cell = fnmatch(topic, BEACON_CELL_TOPICS)
+        want = expected.get(topic, expected.get(BEACON_CELL_TOPICS, {}) if cell else {})
         for name in sorted(set(names)):
             n = names.count(name)
             if n > want.get(name, 0):

@@ -14,11 +14,12 @@ from __future__ import annotations
 import json
 import os
 import time
+from fnmatch import fnmatch
 from pathlib import Path
 
 from world_sim import ros_common as rc
 from world_sim.atomic_file import write_json_atomic
-from world_sim.recorder import EpisodeFiles, RecorderCore, merge_summary
+from world_sim.recorder import BEACON_CELL_TOPICS, EpisodeFiles, RecorderCore, merge_summary
 
 GRAPH_POLL_S = 1.0
 TOPICS = (rc.WORLD_INFO, rc.TICK, rc.COSTS, rc.DUAL, rc.BEACON, rc.STATUS)
@@ -71,8 +72,9 @@ def make_node(base):
                 self._write_summary()
 
         def _poll_graph(self):
+            cells = [t for t, _ in self.get_topic_names_and_types() if fnmatch(t, BEACON_CELL_TOPICS)]
             pubs = {t: [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in self.get_publishers_info_by_topic(t)]
-                    for t in TOPICS}
+                    for t in (*TOPICS, *cells)}
             for f in self.core.on_graph(pubs):
                 self.get_logger().warning(f"foreign publisher: {f['node']} on {f['topic']} ({f['publishers']} "
                                           f"publishers, {f['expected']} expected; dropped by run id)")

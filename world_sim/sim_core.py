@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .beacon_cells import BeaconGrid
 from .bus_validation import (BusRules, Rejection, RejectionLog, check_command, check_pose, check_status,
                              check_step_window, ns)
 from .config import Config
@@ -58,6 +59,7 @@ class StepState:
     observations: list                # [(robot, sensing.Observation)] for the live robots
     costs: np.ndarray                 # (M,) J_m / J_ref over the live robots
     last: bool                        # the episode's final state
+    cells: list = field(default_factory=list)   # beacon cell of each live robot (beacon_mode cells)
 
 
 @dataclass
@@ -109,6 +111,7 @@ class SimCore:
         self.revival = {i: Revival() for i in range(n)}
         self.external_pose: dict[int, tuple[np.ndarray, float]] = {}
         self.latest_cmd = np.zeros((n, 2))
+        self.beacon_grid = BeaconGrid.from_config(cfg) if rt.beacon_mode == "cells" else None
         self.step_wall: list[float] = []
 
     # -- derived -------------------------------------------------------------------------------------
@@ -312,7 +315,9 @@ class SimCore:
         self.step_wall.append(now)
         if not self.finished and self.lockstep:
             self.book.begin(t, now)
-        return StepState(t, live, self.world.positions.copy(), obs, costs, self.finished)
+        positions = self.world.positions.copy()
+        cells = [] if self.beacon_grid is None else self.beacon_grid.cells_of(positions[live]).tolist()
+        return StepState(t, live, positions, obs, costs, self.finished, cells)
 
     # -- summary -------------------------------------------------------------------------------------
     def summary(self) -> dict:

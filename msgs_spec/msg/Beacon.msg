@@ -1,5 +1,6 @@
 # Radio beacon: the first round of every control step. Each robot broadcasts its position on the
-# shared beacon topic; every receiver keeps only senders within its communication radius r_c
+# beacon topic of its cell (/swarm/beacon/cell_<col>_<row>, the cell the tick gives it; or the one
+# shared topic /swarm/beacon); every receiver keeps only senders within its communication radius r_c
 # (range filter at the receiver, like a radio), which gives it its neighbour set and degree.
 std_msgs/Header header        # stamp = simulation time of the step [s]; frame_id = world frame
 uint64 run_id                 # run identity drawn by the launcher, announced on /world/info; other ids are dropped

@@ -5,3 +5,4 @@ uint32 step                   # simulation/control step index t
 uint32 num_steps              # episode length S: the state at step S is the last, no action follows
 uint16[] live                 # indices of the robots alive at this step (ascending)
 bool lockstep                 # true: world_sim waits for every live robot's command for this step
+uint32[] cells                # beacon cell of each live robot (same order as live); empty: one beacon topic

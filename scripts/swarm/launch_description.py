@@ -31,8 +31,9 @@ NODE_NAMES = {"world_sim": ("world_sim", False), "dual_coordinator": ("dual_coor
               "bag": ("bag_recorder", False)}
 # per process, as the launcher runs them (it sets these for itself, its children inherit them)
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-# launcher-only flags: a launch file always starts one process per node, never respawns and draws nothing
-LAUNCHER_ONLY = ("spawn", "no_progress", "respawn", "respawn_max", "animate")
+# launcher-only flags: a launch file always starts one process per node, never respawns, draws nothing
+# and uses the shell's discovery
+LAUNCHER_ONLY = ("spawn", "no_progress", "respawn", "respawn_max", "animate", "discovery")
 REQUIRED = ("robots", "steps", "controller", "formulation", "out")
 
 

@@ -87,6 +87,11 @@ _OPTIONS = [
     ("standin_latency_s", "--standin-latency-s", dict(type=float, default=0.05)),
     ("standin_noise_m", "--standin-noise-m", dict(type=float, default=0.0)),
     ("standin_cmd_timeout_s", "--standin-cmd-timeout-s", dict(type=float, default=1.0)),
+    ("discovery", "--discovery", dict(default="simple", choices=("simple", "server"),
+                                      help="simple: every participant meets every other; server: a Fast DDS "
+                                           "Discovery Server on 127.0.0.1 that every node is a client of")),
+    ("beacons", "--beacons", dict(default=None, choices=("cells", "all"),
+                                  help="cells: a robot hears its 3 x 3 block of beacon cells; all: one topic")),
     ("viz_rate_hz", "--viz-rate-hz", dict(type=float, default=None,
                                           help="world_sim's /viz topics (RViz, Foxglove) at most this often; 0 = off")),
     ("network", "--network", dict(default="loopback", choices=("loopback", "lan"),
@@ -104,7 +109,8 @@ OVERRIDES = {"robots": "robots.num_robots", "steps": "episode.num_steps", "formu
              "start_timeout_s": "runtime.start_timeout_s", "gnn": "runtime.gnn_mode",
              "packet_timeout_s": "runtime.packet_timeout_s", "gnn_loss": "runtime.gnn_loss",
              "loss_seed": "runtime.loss_seed", "dual_wait_s": "runtime.dual_wait_s",
-             "external_timeout_s": "runtime.external_timeout_s", "viz_rate_hz": "runtime.viz_rate_hz"}
+             "external_timeout_s": "runtime.external_timeout_s", "viz_rate_hz": "runtime.viz_rate_hz",
+             "beacons": "runtime.beacon_mode"}
 QUARTER_OF_STEP_TIMEOUT = ("round_timeout_s", "packet_timeout_s", "dual_wait_s")
 
 
@@ -144,6 +150,8 @@ class LaunchSpec:
     standin_latency_s: float = 0.05
     standin_noise_m: float = 0.0
     standin_cmd_timeout_s: float = 1.0
+    discovery: str = "simple"
+    beacons: str | None = None
     viz_rate_hz: float | None = None
     network: str = "loopback"
     peers: str = ""
@@ -258,6 +266,8 @@ def _check_launcher_options(spec: LaunchSpec) -> None:
         _fail("--peers" if spec.peers else "--netns", "only with --network lan")
     if spec.netns and spec.spawn != "exec":
         _fail("--netns", "needs --spawn exec (a forked process cannot change its network namespace)")
+    if spec.discovery == "server" and spec.network == "lan":
+        _fail("--discovery", "server runs on 127.0.0.1: only with --network loopback")
     if spec.ros_prefix and spec.spawn != "exec":
         _fail("--ros-prefix", "needs --spawn exec (the fork server runs the modules it imported itself)")
     if spec.respawn_max < 0:

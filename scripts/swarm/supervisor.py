@@ -143,10 +143,15 @@ def memory_kib(pid: int) -> dict:
     return out
 
 
-def cpu_s(pid: int) -> float:
+def main_thread_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process's main thread (its callbacks); the rest is DDS's threads."""
+    return cpu_s(pid, f"/proc/{pid}/task/{pid}/stat")
+
+
+def cpu_s(pid: int, stat: str | None = None) -> float:
     """User + system CPU seconds a process has used so far (/proc/<pid>/stat), NaN once it is gone."""
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        fields = Path(stat or f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return float("nan")
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
