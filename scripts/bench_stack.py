@@ -70,8 +70,9 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
               beacons: str | None = None, config: str | None = None) -> dict:
     out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
-    spec = LaunchSpec(n, args.steps, "lpac", "fair", str(out), overwrite=True, config=config or args.config, model=model,
-                      spawn=args.spawn, no_progress=True, gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons)
+    spec = LaunchSpec(n, args.steps, args.controller, "fair", str(out), overwrite=True, config=config or args.config,
+                      model=model if args.controller == "lpac" else None, spawn=args.spawn, no_progress=True,
+                      gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons, discovery=args.discovery)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
     r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
@@ -103,8 +104,23 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            # share of all cores busy in our processes during the steady steps (1.0: CPU-bound)
            "cpu_busy": sum(cpu.values()) * s["steps_per_s"] / 1e3 / os.cpu_count(),
            "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
+    row["controller"], row["discovery"] = args.controller, args.discovery
+    if args.controller == "dcvt":
+        row["exact"] = equals_episode(out, config or args.config, n, args.steps)
     print(json.dumps(row), flush=True)
     return row
+
+
+def equals_episode(out: Path, config: str | None, n: int, steps: int) -> bool:
+    """Whether the recorded run equals the in-process Episode (same seed) bit for bit: positions, costs, lambda."""
+    from dual_coordinator.episode import Episode, EpisodeSetup
+    from robot_node.registry import make_controller
+    cfg = load_config(config, {"robots.num_robots": n, "episode.num_steps": steps})
+    ref = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg, None)).run()
+    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
+    return len(rows) == len(ref) and all(
+        r["costs"] == e.costs.tolist() and r["lambda"] == e.lam.tolist()
+        and r["positions_m"] == e.positions_m.ravel().tolist() for r, e in zip(rows, ref))
 
 
 def sized_config(cfg, n: int, out: Path):
@@ -137,6 +153,9 @@ def main():
     ap.add_argument("--gnn", default="exact", choices=("exact", "delayed"),
                     help="exact: the paper's L x K rounds per step (the target); delayed: one packet per step")
     ap.add_argument("--out", default="runs/bench_stack")
+    ap.add_argument("--controller", default="lpac", choices=("lpac", "dcvt"),
+                    help="dcvt: a run that must equal the in-process Episode bit for bit (checked, 'exact')")
+    ap.add_argument("--discovery", default="simple", choices=("simple", "server"))
     ap.add_argument("--beacons", default="cells", help="comma-separated beacon modes to run for each N "
                     "(cells: partitioned, the default; all: the one all-to-all topic), e.g. cells,all")
     ap.add_argument("--world-scale", action="store_true", help="world side x sqrt(N / 32): the density of 32 "
@@ -202,7 +221,8 @@ def main():
                      f"{f(r['round_p99_ms'])} | {r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | "
                      f"{r['beacons_in_per_step']:.1f} / {r['msgs_in_per_step']:.1f} / {r['msgs_out_per_step']:.1f} | "
                      f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "
-                     f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | {r['cpu_busy']:.0%} | "
+                     f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | "
+                     f"{r['cpu_busy']:.0%} | "
                      f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} |")
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
