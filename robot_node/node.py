@@ -82,7 +82,10 @@ class RobotNode(Node):
         self.sub_obs = self.create_subscription(FieldObservation, rc.robot_topic(robot, "observation"),
                                                 feed(self.core.on_observation), reader)
         self.sub_dual = self.create_subscription(DualWeights, rc.DUAL, feed(self.core.on_weights), reader)
-        self.beacon_qos, self.beacon_reader_qos = rc.qos(2 * n + 4, latched=True), rc.input_qos(4 * n + 16)
+        # cells: a cell writer keeps the episode's beacons, so a reader that matches late (the bag recorder,
+        # a robot entering the block) misses none; old steps are ignored by the robots
+        depth = 2 * n + 4 if self.core.grid is None else max(2 * n + 4, cfg.episode.num_steps + 1)
+        self.beacon_qos, self.beacon_reader_qos = rc.qos(depth, latched=True), rc.input_qos(4 * n + 16)
         # beacon_mode all: one topic; cells: one per cell, subscribed as the core says (BeaconCells)
         self.beacon_subs: dict = {}          # cell (None: the one topic) -> Subscription
         self.beacon_pubs: dict = {}          # cell (None: the one topic) -> Publisher

@@ -17,7 +17,9 @@ N = 3
 
 
 def cfg3(**over):
-    return Config().replace(**({"robots.num_robots": N, "episode.num_steps": 5, "runtime.run_id": RID} | over))
+    """The one all-to-all beacon topic unless asked (cells: the robots' cell topics are not known ahead)."""
+    return Config().replace(**({"robots.num_robots": N, "episode.num_steps": 5, "runtime.run_id": RID,
+                                "runtime.beacon_mode": "all"} | over))
 
 
 def run_graph(cfg, missing=(), extra=None) -> dict:
@@ -52,6 +54,7 @@ def test_run_topics_are_the_documented_ones():
     assert topics["/robot_2/gnn"].type == "coverage_interfaces/msg/GnnPacket"
     assert topics["/robot_0/cmd_vel"].type == "geometry_msgs/msg/Twist"
     assert topics["/swarm/beacon"].publishers == {f"/robot_{i}/robot_node": 1 for i in range(N)}
+    assert set(bag.run_topics(cfg.replace(**{"runtime.beacon_mode": "cells"}))) == set(topics) - {"/swarm/beacon"}
     assert topics["/robot_1/pose"].publishers is None            # a real robot's driver: any name
     assert topics["/robot_0/pose"].publishers == {"/world_sim": 1}
     store = bag.typestore()
@@ -200,3 +203,16 @@ def test_the_bag_profile_is_the_loopback_profile_with_a_larger_receive_buffer(mo
     lan = {"FASTRTPS_DEFAULT_PROFILES_FILE": "/run/dds/host_1.xml"}
     assert use_bag_profile(lan) is None and lan["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/run/dds/host_1.xml"
     assert use_bag_profile({}) is None
+
+
+def test_beacon_cell_topics_are_recorded_as_they_appear_latched():
+    cfg = cfg3(**{"runtime.beacon_mode": "cells"})
+    core = BagCore(cfg, 0.0, frozenset(bag.typestore().fielddefs))
+    core.on_graph(run_graph(cfg), {}, 1.0)
+    core.on_graph(run_graph(cfg), matched_all(core), 2.0)
+    core.on_graph(run_graph(cfg), matched_all(core), 3.0)
+    assert core.ready                                   # no cell topic needed before step 0
+    cell = "/swarm/beacon/cell_1_2"
+    ends = [Endpoint(f"/robot_{i}/robot_node", "coverage_interfaces/msg/Beacon", True, True) for i in (0, 2)]
+    subs = core.on_graph(run_graph(cfg, extra={cell: ends}), matched_all(core), 4.0)
+    assert [(s.topic, s.reliable, s.transient_local, s.late) for s in subs] == [(cell, True, True, True)]

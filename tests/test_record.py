@@ -141,10 +141,14 @@ def test_the_bag_holds_every_message_the_run_published(dcvt_run):
     assert viz.get("/viz/markers", 0) >= 1 and viz.get("/viz/field_0") == 1     # 4 s of run: the timer ran
     exp = _expected_counts(out, steps)
     exp["/coverage/costs"] += 1                         # the intruder's foreign costs: on the bus, so in the bag
-    assert {t: n for t, n in counts.items() if not t.endswith("/gnn")} == exp
+    cells = {t: n for t, n in counts.items() if t.startswith("/swarm/beacon/cell_")}   # beacon_mode cells
+    assert sum(cells.values()) == exp.pop("/swarm/beacon") and cells
+    assert {t: n for t, n in counts.items() if not t.endswith("/gnn") and t not in cells} == exp
     assert not any(t.endswith("/gnn") for t in counts)  # dcvt: the GNN topics exist, carry nothing
-    assert set(bag["topics"]) == set(bagmod.run_topics(load_config(out / "config.toml")))
-    assert bag["closed"] and bag["ready"] and bag["missing_topics"] == [] and bag["late_topics"] == []
+    assert set(bag["topics"]) - set(cells) == set(bagmod.run_topics(load_config(out / "config.toml")))
+    # the cell topics appear with the robots' first tick, often after the recorder is ready (latched:
+    # nothing lost); no other topic comes late
+    assert bag["closed"] and bag["ready"] and bag["missing_topics"] == [] and set(bag["late_topics"]) <= set(cells)
     assert bag["type_hash_mismatch"] == {} and bag["unknown_types"] == {} and bag["subscribe_failed"] == {}
     # the untrusted bus: the oversize message dropped and counted, the rest listed, nothing lost
     assert bag["dropped"] == {"/robot_0/observation:too_large": 1}
@@ -172,7 +176,9 @@ def test_the_bag_holds_every_gnn_packet_the_robots_sent(lpac_run):
     _viz(counts, out)
     exp = _expected_counts(out, steps) | _gnn_sent(out, steps)
     assert sum(n for t, n in exp.items() if t.endswith("/gnn")) > 0, "no GNN packet flowed"
-    assert {t: n for t, n in counts.items()} == {t: n for t, n in exp.items() if n}
+    cells = {t: n for t, n in counts.items() if t.startswith("/swarm/beacon/cell_")}   # beacon_mode cells
+    assert sum(cells.values()) == exp.pop("/swarm/beacon")
+    assert {t: n for t, n in counts.items() if t not in cells} == {t: n for t, n in exp.items() if n}
     assert bag["dropped"] == {} and bag["missing_topics"] == [] and bag["type_hash_mismatch"] == {}
     assert summary["bag"]["closed"]
 

@@ -93,7 +93,9 @@ def run_topics(cfg: Config) -> dict[str, TopicSpec]:
     out = {"/clock": TopicSpec("rosgraph_msgs/msg/Clock", world), "/world/info": TopicSpec(CI + "WorldInfo", world),
            TICK: TopicSpec(CI + "StepTick", world), "/coverage/costs": TopicSpec(CI + "CoverageCosts", world),
            "/coverage/dual_weights": TopicSpec(CI + "DualWeights", {"/dual_coordinator": 1}),
-           "/swarm/beacon": TopicSpec(CI + "Beacon", robots), "/swarm/status": TopicSpec(CI + "RobotStatus", robots)}
+           "/swarm/status": TopicSpec(CI + "RobotStatus", robots)}
+    if rt.beacon_mode == "all":               # cells: the robots' cell topics appear with their first tick
+        out["/swarm/beacon"] = TopicSpec(CI + "Beacon", robots)     # (recorded as they appear, latched)
     for i in range(n):
         me = {f"/robot_{i}/robot_node": 1}
         out[f"/robot_{i}/pose"] = TopicSpec("geometry_msgs/msg/PoseStamped",
