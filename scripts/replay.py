@@ -35,6 +35,7 @@ from collections import Counter
 from pathlib import Path
 
 from world_sim import bag as bagmod
+from world_sim.atomic_file import folder_problem
 from world_sim.atomic_file import write_json_atomic
 from world_sim.config import ConfigError, config_from_dict
 from world_sim.recorder import EpisodeFiles, RecorderCore
@@ -101,11 +102,8 @@ def check_out(out: Path, bag: Path, overwrite: bool) -> None:
         raise ReplayError(f"--out '{out}' lies inside the bag '{bag}'")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise ReplayError(f"--out '{out}' holds files; give --overwrite to replace the files replay writes")
-    parent = out
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise ReplayError(f"--out '{out}': '{parent}' is not a writable folder")
+    if (why := folder_problem(out)) is not None:
+        raise ReplayError(f"--out: {why}")
 
 
 def open_reader(bag: Path):

@@ -18,13 +18,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import sys
-import tempfile
 from pathlib import Path
 
 from robot_node.lpac import CheckpointError  # noqa: E402
 from robot_node.registry import CONTROLLER_NAMES, make_controller  # noqa: E402
 from scripts.render import frame_bar  # noqa: E402
 from world_sim import render  # noqa: E402
+from world_sim.atomic_file import folder_problem  # noqa: E402
 from world_sim.config import ConfigError, dump_toml, load_config  # noqa: E402
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 from world_sim.run_log import RunLog, plot_run  # noqa: E402
@@ -51,17 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise OptionError(f"--out: '{out}' is a file, not a folder")
-    parent = out
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise OptionError(f"--out: '{out}' lies under '{parent}', which is a file")
-    try:          # a real write: access() says yes to root even on a read-only file system
-        tempfile.TemporaryFile(dir=parent).close()
-    except OSError as exc:
-        raise OptionError(f"--out: '{parent}' is not writable ({exc.strerror})") from None
+    if (why := folder_problem(out)) is not None:
+        raise OptionError(f"--out: {why}")
 
 
 def run(args) -> dict:

@@ -26,7 +26,6 @@ import argparse
 import hashlib
 import json
 import sys
-import tempfile
 import time
 import tomllib
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ import numpy as np
 from robot_node.lpac import GENERALIZATION_KEYS  # noqa: E402
 from robot_node.registry import CONTROLLER_NAMES, DEFAULT_MODEL  # noqa: E402
 from scripts.executor import ExecutorError, check_scheduler, local_copy, make_executor, share_file  # noqa: E402
+from world_sim.atomic_file import folder_problem  # noqa: E402
 from world_sim.config import Config, ConfigError, config_from_flat, dump_toml, flatten, load_config  # noqa: E402
 
 # -- configuration --------------------------------------------------------------------------------
@@ -269,17 +269,8 @@ def load_results(exp: Experiment, out: Path, model_sha: str) -> dict:
 
 # -- checks before anything is written ------------------------------------------------------------
 def check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise SweepError(f"--out: '{out}' is a file, not a folder")
-    parent = out.absolute()
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise SweepError(f"--out: '{out}' lies under '{parent}', which is a file")
-    try:                    # a real write: access() says yes to root even on a read-only file system
-        tempfile.TemporaryFile(dir=parent).close()
-    except OSError as exc:
-        raise SweepError(f"--out: '{parent}' is not writable ({exc.strerror})") from None
+    if (why := folder_problem(out)) is not None:
+        raise SweepError(f"--out: {why}")
 
 
 def check_model(model: Path, experiments: list[Experiment]) -> None:

@@ -16,7 +16,6 @@ import os
 import secrets
 import shutil
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -294,18 +293,10 @@ def _check_model(spec: LaunchSpec, cfg: Config) -> Path | None:
 
 def _check_out(spec: LaunchSpec) -> Path:
     """--out must be a folder we can write, new or empty unless --overwrite."""
+    from world_sim.atomic_file import folder_problem
     out = Path(spec.out).absolute()
-    if out.exists() and not out.is_dir():
-        _fail("--out", f"'{out}' is a file, not a folder")
-    parent = out
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        _fail("--out", f"'{out}' lies under '{parent}', which is a file")
-    try:          # a real write: access() says yes to root even on a read-only file system
-        tempfile.TemporaryFile(dir=parent).close()
-    except OSError as exc:
-        _fail("--out", f"'{parent}' is not writable: cannot create a file there ({exc.strerror})")
+    if (why := folder_problem(out)) is not None:
+        _fail("--out", why)
     if out.is_dir() and any(out.iterdir()) and not spec.overwrite:
         _fail("--out", f"'{out}' holds files (an earlier run?); give --overwrite to replace that run")
     return out
