@@ -53,6 +53,10 @@
       mlp_hidden_dim: 32
       mlp_layers: 2
 
+    # -- the decentralized CVT (controller dcvt) ----------------------------------------------
+    cvt:
+      empty_cell_rule: stay     # a cell with no mass: stay, or geometric_centroid (its area centroid)
+
     # -- how the robot runs ------------------------------------------------------------------
     runtime:
       beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic

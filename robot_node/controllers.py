@@ -11,6 +11,10 @@ robots do not re-explore.
 - SFCC (Malencia et al.): Lloyd's step on sum_m w_m phi_m, w = softmax(beta J_m / mean_m J_m), the
   LogSumExp relaxation's gradient direction of max_m J_m, with J_m from the centralized observations.
   Dividing by the mean makes beta unit-free; beta = 10 (choice: the paper gives no value).
+
+A robot whose cell has no mass on the map its controller reads stays, or goes to the cell's area
+centroid: ``cvt.expert_empty_cell_rule`` for the clairvoyant, ``cvt.empty_cell_rule`` for the
+baselines (world_sim/config.py gives the measurement behind each default).
 """
 from __future__ import annotations
 
@@ -19,7 +23,8 @@ import functools
 import numpy as np
 
 from world_sim.config import Config
-from world_sim.geometry import PrefixMoments, cell_moments, local_intervals, to_metres, to_pixel_units
+from world_sim.geometry import (PrefixMoments, area_centroids_px, cell_moments, local_intervals, to_metres,
+                                to_pixel_units)
 from world_sim.sensing import ObservationMaps, position_to_pixel
 from world_sim.world import SwarmView, goal_velocity, weighted_centroids
 
@@ -27,9 +32,18 @@ SFCC_BETA = 10.0
 CONTROLLERS = ("clairvoyant", "ccvt", "dcvt", "sfcc")
 
 
-def clairvoyant_goals(view: SwarmView) -> np.ndarray:
+def empty_cell_goals(view: SwarmView, cfg: Config, rule: str) -> np.ndarray | None:
+    """Where a robot whose global cell has no mass goes under ``rule``: None = it stays."""
+    if rule == "stay":
+        return None
+    res = cfg.world.resolution_m_per_px
+    return to_metres(area_centroids_px(view.intervals, to_pixel_units(view.positions_m, res)), res)
+
+
+def clairvoyant_goals(view: SwarmView, cfg: Config) -> np.ndarray:
     """Centroids of the global Voronoi cells on the true phi_lambda."""
-    return weighted_centroids(view.true_masses, view.true_centroids_m, view.field_weights, view.positions_m)
+    return weighted_centroids(view.true_masses, view.true_centroids_m, view.field_weights, view.positions_m,
+                              empty_cell_goals(view, cfg, cfg.cvt.expert_empty_cell_rule))
 
 
 _TEAM_BLOCK = 64        # columns per prefix block of the team tables: a step reveals a thin strip
@@ -82,7 +96,12 @@ def centralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = Non
     res = cfg.world.resolution_m_per_px
     prefix = _team_prefix(workspace, "team_weighted", view.team_maps, view.field_weights)
     cm = cell_moments(prefix, to_pixel_units(view.positions_m, res), view.intervals)
-    return to_metres(cm.centroid_px[0], res)
+    goals = to_metres(cm.centroid_px[0], res)
+    empty = empty_cell_goals(view, cfg, cfg.cvt.empty_cell_rule)
+    if empty is not None:
+        zero = ~(cm.mass[0] > 0)
+        goals[zero] = empty[zero]
+    return goals
 
 
 def sfcc_weights(costs: np.ndarray, beta: float = SFCC_BETA) -> np.ndarray:
@@ -100,7 +119,8 @@ def sfcc_goals(view: SwarmView, cfg: Config, beta: float = SFCC_BETA, workspace:
     prefix = _team_prefix(workspace, "team_fields", view.team_maps, None)
     cm = cell_moments(prefix, to_pixel_units(view.positions_m, res), view.intervals)
     w = sfcc_weights(cm.cost_px, beta)
-    return weighted_centroids(cm.mass, to_metres(cm.centroid_px, res), w, view.positions_m)
+    return weighted_centroids(cm.mass, to_metres(cm.centroid_px, res), w, view.positions_m,
+                              empty_cell_goals(view, cfg, cfg.cvt.empty_cell_rule))
 
 
 def decentralized_goal(maps: ObservationMaps, position_m: np.ndarray, neighbour_positions_m: np.ndarray,
@@ -109,19 +129,21 @@ def decentralized_goal(maps: ObservationMaps, position_m: np.ndarray, neighbour_
 
     Its cell is the Voronoi cell of itself among {itself} U neighbours (ties to itself), cut to its
     local window (local_map_px square, robot-centred); the goal is that cell's centroid on its
-    observed phi_lambda, or its own position where the cell has no mass.  Only the cell's bounding
+    observed phi_lambda; where the cell has no mass, its own position or the cell's area centroid
+    (``cvt.empty_cell_rule``).  Only the cell's bounding
     box of the window is read.  The in-process runner computes all robots at once with
     ``decentralized_goals``: the same arithmetic per robot, so the same bits as this call.
     ``workspace`` is accepted for the callers' sake and not needed: nothing persists between calls
     (the weighted map's cache lives in ``maps``).
     """
     return _decentralized_batch([maps], np.reshape(position_m, (1, 2)), [neighbour_positions_m], field_weights,
-                                cfg)[0]
+                                cfg)[0][0]
 
 
 def _decentralized_batch(robot_maps, positions_m: np.ndarray, neighbour_positions_m, field_weights: np.ndarray,
-                         cfg: Config) -> np.ndarray:
-    """Goals (N, 2) of N robots, robot i with maps robot_maps[i] and neighbours neighbour_positions_m[i]."""
+                         cfg: Config):
+    """Goals (N, 2) of N robots, robot i with maps robot_maps[i] and neighbours neighbour_positions_m[i],
+    and which of their window cells have no mass (N,)."""
     res, size = cfg.world.resolution_m_per_px, cfg.sensing.local_map_px
     p = np.asarray(positions_m, dtype=np.float64)
     nbrs = [np.reshape(q, (-1, 2)) for q in neighbour_positions_m]
@@ -131,12 +153,14 @@ def _decentralized_batch(robot_maps, positions_m: np.ndarray, neighbour_position
         pts[i, 1:1 + len(q)] = q
     origin = position_to_pixel(p, res, cfg.world.size_px) - size // 2           # (N, 2) window corners
     lo, hi = local_intervals(to_pixel_units(pts, res) - origin[:, None, :], count, size)
-    goals = p.copy()
+    goals, empty = p.copy(), np.zeros(len(p), bool)
+    area_if_empty = cfg.cvt.empty_cell_rule == "geometric_centroid"
     for i in range(len(p)):
-        centroid = _window_centroid(robot_maps[i], field_weights, origin[i], lo[i], hi[i], size)
+        centroid, empty[i] = _window_centroid(robot_maps[i], field_weights, origin[i], lo[i], hi[i], size,
+                                              area_if_empty)
         if centroid is not None:
             goals[i] = to_metres(centroid, res)
-    return goals
+    return goals, empty
 
 
 @functools.lru_cache(maxsize=8)
@@ -149,16 +173,17 @@ def _run_tables(size: int):
 
 
 def _window_centroid(maps: ObservationMaps, field_weights: np.ndarray, origin: np.ndarray, lo: np.ndarray,
-                     hi: np.ndarray, size: int):
+                     hi: np.ndarray, size: int, area_if_empty: bool = False):
     """phi_lambda-weighted centroid (world pixel-centre units) of the cell with column interval
-    [lo[r], hi[r]] on row r of the size x size window at ``origin``; None where the cell has no mass.
+    [lo[r], hi[r]] on row r of the size x size window at ``origin``; where the cell has no mass,
+    its area centroid with ``area_if_empty``, else None.  Second: whether the cell has no mass.
 
     Masked sums over the cell's bounding box (float64 accumulation of the float32 map): cheaper at
     this size than prefix sums, and exact zeros stay zero.
     """
     rows = np.flatnonzero(hi >= lo)
     if len(rows) == 0:
-        return None
+        return None, True
     r0, r1 = int(rows[0]), int(rows[-1]) + 1
     lo, hi = lo[r0:r1], hi[r0:r1]
     c0, c1 = int(lo[rows - r0].min()), int(hi[rows - r0].max()) + 1
@@ -174,24 +199,49 @@ def _window_centroid(maps: ObservationMaps, field_weights: np.ndarray, origin: n
     col_mass = phi.sum(axis=0)
     mass = row_mass.sum()
     if not mass > 0:
-        return None
+        if not area_if_empty:
+            return None, True
+        # Window columns, rows from r0: one cell's intervals as a (rows, 1) pair.
+        centre = area_centroids_px((lo[:, None], hi[:, None]), np.zeros((1, 2)))[0]
+        return centre + np.array([int(origin[0]), int(origin[1]) + r0]), True
     # First moments about the box centre (well scaled), then back to world pixel-centre units.
     cols = np.arange(width)
     cx = (col_mass * (cols - width / 2.0)).sum() / mass + width / 2.0
     cy = (row_mass * (np.arange(height) - height / 2.0)).sum() / mass + height / 2.0
-    return np.array([cx + (int(origin[0]) + c0), cy + (int(origin[1]) + r0)])
+    return np.array([cx + (int(origin[0]) + c0), cy + (int(origin[1]) + r0)]), False
 
 
 def decentralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
     p = view.positions_m
     return _decentralized_batch(view.robot_maps, p, [p[view.adjacency[i]] for i in range(len(p))],
-                                view.field_weights, cfg)
+                                view.field_weights, cfg)[0]
+
+
+def empty_cells(name: str, view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
+    """Which robots' cells have no mass on the map the named controller reads (N,) bool."""
+    if name in ("clairvoyant", "sfcc"):
+        if name == "sfcc":        # sfcc's weights are not lambda; a cell is empty when no field has mass in it
+            prefix = _team_prefix(workspace, "team_fields", view.team_maps, None)
+            mass = cell_moments(prefix, to_pixel_units(view.positions_m, cfg.world.resolution_m_per_px),
+                                view.intervals).mass.sum(axis=0)
+        else:
+            mass = view.field_weights @ view.true_masses
+        return ~(mass > 0)
+    if name == "ccvt":
+        prefix = _team_prefix(workspace, "team_weighted", view.team_maps, view.field_weights)
+        return ~(cell_moments(prefix, to_pixel_units(view.positions_m, cfg.world.resolution_m_per_px),
+                              view.intervals).mass[0] > 0)
+    if name == "dcvt":
+        p = view.positions_m
+        return _decentralized_batch(view.robot_maps, p, [p[view.adjacency[i]] for i in range(len(p))],
+                                    view.field_weights, cfg)[1]
+    raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
 def cvt_velocities(name: str, view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
     """Velocity commands (N, 2) of the named CVT-family controller."""
     if name == "clairvoyant":
-        goals = clairvoyant_goals(view)
+        goals = clairvoyant_goals(view, cfg)
     elif name == "ccvt":
         goals = centralized_goals(view, cfg, workspace)
     elif name == "dcvt":

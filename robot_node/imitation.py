@@ -46,7 +46,7 @@ class ExpertLabelledDriver:
         self.observe, self.wants_inputs, self.score_policy, self.step = observe, wants_inputs, score_policy, 0
 
     def __call__(self, view: SwarmView, cfg):
-        goals = clairvoyant_goals(view)
+        goals = clairvoyant_goals(view, cfg)
         expert = goal_velocity(view.positions_m, goals, cfg)
         inputs = policy_v = None
         if self.policy is not None or self.wants_inputs(self.step):

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
-from scripts.executor import ExecutorError, check_scheduler, local_copy, make_executor, share_file  # noqa: E402
+from scripts.executor import (ExecutorError, check_scheduler, interrupted, local_copy, make_executor,
+                              share_file)  # noqa: E402
 from world_sim.config import ConfigError, read_toml  # noqa: E402
 
 
@@ -209,8 +210,13 @@ def main():
     with executor as ex:
         model = share_file(ex, model_file) if any(j[2].startswith("lpac") for j in todo) else None
         todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None) for a, e, c, mu in todo]
-        for (_, e, c, mu, _, _), result in tqdm(ex.run(job_fn, todo), total=len(todo), desc="episodes"):
-            write_result(job_path(out, e, c, mu), result)
+        done = 0
+        try:
+            for (_, e, c, mu, _, _), result in tqdm(ex.run(job_fn, todo), total=len(todo), desc="episodes"):
+                write_result(job_path(out, e, c, mu), result)
+                done += 1
+        except KeyboardInterrupt:
+            raise interrupted(done, len(todo)) from None
     wall = time.time() - t0
     ran = len(todo)
     from world_sim.config import load_config
@@ -225,7 +231,8 @@ def main():
                 if "ratio_to_clairvoyant_mean" in r}
         if "lpac" in controllers and "ccvt" in controllers:
             rel = final["lpac"] / final["ccvt"]
-            head |= {"lpac_over_ccvt": f"{rel.mean():.3f}", "lpac_beats_ccvt_pct": f"{100 * (rel < 1).mean():.1f}"}
+            head |= {"lpac_over_ccvt": f"{rel.mean():.3f}", "lpac_beats_ccvt_pct": f"{100 * (rel < 1).mean():.1f}",
+                     "lpac_over_ccvt_ratio_of_means": f"{final['lpac'].mean() / final['ccvt'].mean():.3f}"}
         if "lpac" in controllers and "lpac_delayed" in controllers:       # what the delayed GNN costs
             head["lpac_delayed_over_lpac"] = f"{(final['lpac_delayed'] / final['lpac']).mean():.3f}"
     else:

@@ -11,7 +11,8 @@ system; a file the jobs need (an LPAC checkpoint) travels once per worker with `
 is read back on the worker with ``local_copy``.  scripts/evaluate.py, scripts/generate_dataset.py
 and scripts/sweep.py run their jobs through this module.
 
-On Dask a job whose worker dies is run again on another one (the scheduler reschedules it), so
+Ctrl-C stops the local workers and raises KeyboardInterrupt in the caller, which keeps what it
+has written (``interrupted``).  On Dask a job whose worker dies is run again on another one (the scheduler reschedules it), so
 a killed worker loses no job; a job that raises stops the run with that error, as locally.
 """
 from __future__ import annotations
@@ -20,6 +21,8 @@ import functools
 import hashlib
 import os
 import re
+import signal
+import sys
 import tempfile
 from multiprocessing import get_context
 from pathlib import Path
@@ -38,6 +41,11 @@ def check_scheduler(address: str) -> str:
     if not m or not 0 < int(m.group(2)) < 65536:
         raise ExecutorError(f"--scheduler: expected tcp://HOST:PORT, got {address!r}")
     return address
+
+
+def _ignore_sigint():
+    """Workers leave Ctrl-C to the parent, which stops them: one message, not a traceback each."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _call(fn: Callable, item):
@@ -60,7 +68,7 @@ class LocalPool:
         jobs = list(jobs)
         if not jobs:
             return
-        with get_context("spawn").Pool(min(self.workers, len(jobs))) as pool:
+        with get_context("spawn").Pool(min(self.workers, len(jobs)), initializer=_ignore_sigint) as pool:
             for index, result in pool.imap_unordered(functools.partial(_call, fn), enumerate(jobs)):
                 yield jobs[index], result
 
@@ -119,6 +127,13 @@ class _Closing:
 
     def __exit__(self, *exc):
         self.ex.close()
+
+
+def interrupted(done: int, total: int) -> SystemExit:
+    """What a runner raises on Ctrl-C: one line, exit status 130, nothing lost."""
+    print(f"\ninterrupted: {done} of {total} jobs finished and kept; rerun the same command to resume",
+          file=sys.stderr)
+    return SystemExit(130)
 
 
 def make_executor(workers: int, scheduler: str | None = None, connect_timeout_s: float = CONNECT_TIMEOUT_S):

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
-from scripts.executor import ExecutorError, check_scheduler, local_copy, make_executor, share_file  # noqa: E402
+from scripts.executor import (ExecutorError, check_scheduler, interrupted, local_copy, make_executor,  # noqa: E402
+                              share_file)
 from world_sim.config import ConfigError, config_from_dict, read_toml  # noqa: E402
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
@@ -140,8 +141,13 @@ def main():
     with executor as ex:
         policy = share_file(ex, args.policy) if args.policy and todo else None
         jobs = [(args, e, tables, policy) for e in todo]
-        for (_, e, _, _), shard in tqdm(ex.run(job_fn, jobs), total=len(jobs), desc="envs"):
-            write_shard(shard_path(args, e), shard)
+        done = 0
+        try:
+            for (_, e, _, _), shard in tqdm(ex.run(job_fn, jobs), total=len(jobs), desc="envs"):
+                write_shard(shard_path(args, e), shard)
+                done += 1
+        except KeyboardInterrupt:
+            raise interrupted(done, len(jobs)) from None
     written, skipped = len(todo), len(envs) - len(todo)
     shards = len(list(Path(args.out).glob("shard_*.npz")))
     print(f"envs_written={written} envs_skipped={skipped} shards={shards} out={args.out}")

@@ -28,7 +28,10 @@ from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
            "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac",
-           "cosine_goal_within_pixel", "cosine_goal_beyond_pixel"]
+           "cosine_goal_within_pixel", "cosine_goal_beyond_pixel", "degree_mean", "degree_p90", "lambda_max",
+           "neighbour_shared_pixel_frac"]
+# Swarm sizes' degree ranges and the dual's concentration: where 64 robots or 8 fields leave the
+# states the policy was trained on (issue 19's diagnosis).
 
 
 def build_parser():
@@ -56,7 +59,8 @@ def check_args(args):
         raise SystemExit(f"--expert-prob must be in [0, 1) (the policy must drive), got {args.expert_prob}")
 
 
-def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float) -> list:
+def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float, comm_radius_m: float,
+             nbr_px: int) -> list:
     e, p = s.expert_velocity, s.policy_velocity
     se, sp = np.linalg.norm(e, axis=1), np.linalg.norm(p, axis=1)
     offset = s.expert_goals_m - s.view.positions_m
@@ -70,9 +74,26 @@ def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float) 
         return float(values.mean()) if values.size else float("nan")
 
     near = dist < cnn_pixel_m
+    degree = s.view.adjacency.sum(axis=1)
     return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), mean_of(cos), np.linalg.norm(p - e, axis=1).mean(),
             dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(near),
-            mean_of(cos[near]), mean_of(cos[~near])]
+            mean_of(cos[near]), mean_of(cos[~near]), degree.mean(), np.percentile(degree, 90),
+            float(np.max(s.view.field_weights)), shared_pixel_frac(s.view, comm_radius_m, nbr_px)]
+
+
+def shared_pixel_frac(view, comm_radius_m: float, out_px: int) -> float:
+    """Share of neighbour deposits on the perception's neighbour grid that land on a pixel holding
+    another neighbour too (their offsets add there, so the CNN cannot tell them apart)."""
+    shared = total = 0
+    for i in range(len(view.positions_m)):
+        d = (view.positions_m[view.adjacency[i]] - view.positions_m[i]) / comm_radius_m
+        if len(d) == 0:
+            continue
+        idx = np.clip(np.floor((d + 1.0) * (out_px / 2.0)).astype(np.int64), 0, out_px - 1)
+        _, inverse, counts = np.unique(idx[:, 1] * out_px + idx[:, 0], return_inverse=True, return_counts=True)
+        shared += int((counts[inverse] > 1).sum())
+        total += len(d)
+    return shared / total if total else float("nan")
 
 
 def run_env(job) -> list:
@@ -88,7 +109,8 @@ def run_env(job) -> list:
     cnn_pixel_m = cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * m_per_px
     rows = []
     driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env),
-                                  lambda s: rows.append(step_row(env, s, half_crop_m, cnn_pixel_m)), score_policy=True)
+                                  lambda s: rows.append(step_row(env, s, half_crop_m, cnn_pixel_m, cfg.comm.comm_radius_m,
+                                                                cfg.sensing.cnn_map_px)), score_policy=True)
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
     return rows
 

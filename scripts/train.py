@@ -5,6 +5,7 @@ MSE on normalised actions, best validation model kept.  CPU profile (--profile c
 the same loss and optimiser on this 2-core machine within a time budget: batch 8 graphs, lr 3e-4
 with cosine decay over the budget (more, smaller steps fit it), 8-fold dihedral augmentation,
 bf16 autocast where the CPU has AVX512-BF16 (--bf16 1, 2.3x here), stops at --max-minutes.
+Shards of different swarm sizes mix: each batch holds graphs of one size (``Graphs.batches``).
 
     python scripts/train.py --data data/lpac/bc --out runs/train_cpu --bf16 1
 Resumes from OUT/last.pt.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
@@ -68,19 +69,54 @@ def parse_args() -> Args:
     return a
 
 
-def load_shards(folders: str):
+class Graphs:
+    """Every sampled state of the shards, grouped by swarm size: a batch stacks graphs of one size.
+
+    Graph g is row ``local[g]`` of group ``group[g]``; ``env[g]`` is its environment's seed."""
+
+    def __init__(self, shards: list[Path]):
+        by_size: dict[int, dict] = {}
+        for f in shards:
+            with np.load(f) as d:
+                g = by_size.setdefault(int(d["inputs"].shape[1]), {k: [] for k in ("inputs", "adjacency", "actions", "env")})
+                for k in ("inputs", "adjacency", "actions"):
+                    g[k].append(d[k])
+                g["env"].append(np.full(len(d["actions"]), int(d["env_seed"])))
+        self.sizes = sorted(by_size)
+        self.groups = [{k: np.concatenate(v) for k, v in by_size[n].items()} for n in self.sizes]
+        self.group = np.concatenate([np.full(len(g["env"]), i) for i, g in enumerate(self.groups)])
+        self.local = np.concatenate([np.arange(len(g["env"])) for g in self.groups])
+        self.env = np.concatenate([g["env"] for g in self.groups])
+        self.files = [str(f) for f in shards]
+
+    def __len__(self) -> int:
+        return len(self.env)
+
+    def get(self, key: str, idx: np.ndarray) -> np.ndarray:
+        """``key`` of graphs ``idx``, all of one swarm size."""
+        groups = np.unique(self.group[idx])
+        if len(groups) != 1:
+            raise ValueError(f"a batch mixes swarm sizes {[self.sizes[i] for i in groups]}")
+        return self.groups[groups[0]][key][self.local[idx]]
+
+    def batches(self, idx: np.ndarray, size: int, rng: np.random.Generator | None) -> list[np.ndarray]:
+        """``idx`` cut into batches of at most ``size`` graphs of one swarm size, shuffled with ``rng``
+        (kept in order without).  With one swarm size: one permutation, cut in order."""
+        order = rng.permutation(idx) if rng is not None else np.asarray(idx)
+        out = []
+        for gi in range(len(self.groups)):
+            mine = order[self.group[order] == gi]
+            out += [mine[s:s + size] for s in range(0, len(mine), size)]
+        if rng is not None and len(self.groups) > 1:
+            out = [out[i] for i in rng.permutation(len(out))]
+        return out
+
+
+def load_shards(folders: str) -> Graphs:
     shards = sorted(f for d in folders.split(",") for f in Path(d).glob("shard_*.npz"))
     if not shards:
         raise SystemExit(f"no shard_*.npz files under {folders!r}: run scripts/generate_dataset.py first")
-    parts = {k: [] for k in ("inputs", "adjacency", "actions")}
-    env = []
-    for f in shards:
-        with np.load(f) as d:
-            for k in parts:
-                parts[k].append(d[k])
-            env.append(np.full(len(d["actions"]), int(d["env_seed"])))
-    return {k: np.concatenate(v) for k, v in parts.items()} | {"env": np.concatenate(env),
-                                                               "files": [str(f) for f in shards]}
+    return Graphs(shards)
 
 
 def main():
@@ -94,16 +130,16 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(args.config)
     data = load_shards(args.data)
-    envs = np.unique(data["env"])
+    envs = np.unique(data.env)
     rng = np.random.default_rng(args.seed)
     val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)
-    val = np.isin(data["env"], val_envs)
+    val = np.isin(data.env, val_envs)
     train_idx, val_idx = np.flatnonzero(~val), np.flatnonzero(val)
 
     policy = LpacPolicy.load(args.init, cfg) if args.init else LpacPolicy.new(cfg)
     net = policy.net.to(args.device)
     if not args.init:
-        acts = data["actions"][train_idx]
+        acts = np.concatenate([data.get("actions", b).reshape(-1, 2) for b in data.batches(train_idx, len(data), None)])
         # Isotropic scale, zero mean: keeps the normalisation invariant under the dihedral group.
         net.action_mean.zero_()
         net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
@@ -118,9 +154,9 @@ def main():
         print(f"resumed from {last} at epoch {start_epoch}")
 
     def batch(idx, k=0):
-        x = torch.from_numpy(data["inputs"][idx].astype(np.float32)).to(args.device)
-        y = torch.from_numpy(data["actions"][idx]).to(args.device)
-        a = torch.from_numpy(data["adjacency"][idx].astype(bool)).to(args.device)
+        x = torch.from_numpy(data.get("inputs", idx).astype(np.float32)).to(args.device)
+        y = torch.from_numpy(data.get("actions", idx)).to(args.device)
+        a = torch.from_numpy(data.get("adjacency", idx).astype(bool)).to(args.device)
         if k:
             x, y = dihedral(x, y, k)
         return x, a, (y - net.action_mean) / net.action_std
@@ -134,8 +170,7 @@ def main():
     def validate():
         net.eval()
         total = 0.0
-        for s in range(0, len(val_idx), 16):
-            idx = val_idx[s:s + 16]
+        for idx in data.batches(val_idx, 16, None):
             total += loss_of(*batch(idx)).item() * len(idx)
         net.train()
         return total / len(val_idx)
@@ -148,33 +183,34 @@ def main():
     if new_log:
         writer.writerow(["epoch", "train_loss", "val_loss", "elapsed_s", "samples_per_s"])
     t0 = time.time()
-    meta = {"args": asdict(args), "data_files": data["files"], "train_graphs": len(train_idx),
+    meta = {"args": asdict(args), "data_files": data.files, "swarm_sizes": data.sizes, "train_graphs": len(train_idx),
             "val_graphs": len(val_idx), "val_env_seeds": sorted(int(e) for e in val_envs)}
     for epoch in range(start_epoch, args.epochs):
         net.train()
-        order = rng.permutation(train_idx)
-        total, seen, t_ep = 0.0, 0, time.time()
-        bar = tqdm(range(0, len(order), args.batch_graphs), desc=f"epoch {epoch}", leave=False)
+        batches = data.batches(train_idx, args.batch_graphs, rng)
+        total, seen, robots_seen, t_ep = 0.0, 0, 0, time.time()
+        bar = tqdm(range(len(batches)), desc=f"epoch {epoch}", leave=False)
         out_of_time = False
-        for s in bar:
+        for b in bar:
             if args.cosine:
                 done = ((time.time() - t0) / (args.max_minutes * 60) if args.max_minutes
-                        else (epoch + s / len(order)) / args.epochs)
+                        else (epoch + b / len(batches)) / args.epochs)
                 for group in opt.param_groups:
                     group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * min(done, 1.0)))
-            idx = np.sort(order[s:s + args.batch_graphs])
+            idx = np.sort(batches[b])
             loss = loss_of(*batch(idx, int(rng.integers(8)) if args.augment else 0))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             total += loss.item() * len(idx)
             seen += len(idx)
+            robots_seen += len(idx) * data.get("actions", idx[:1]).shape[1]
             bar.set_postfix(loss=f"{total / seen:.4f}")
             if args.max_minutes and time.time() - t0 > args.max_minutes * 60:
                 out_of_time = True
                 break
         val_loss = validate()
-        rate = seen * cfg.robots.num_robots / max(time.time() - t_ep, 1e-9)
+        rate = robots_seen / max(time.time() - t_ep, 1e-9)
         writer.writerow([epoch, total / max(seen, 1), val_loss, round(time.time() - t0, 1), round(rate, 1)])
         log.flush()
         print(f"epoch={epoch} train_loss={total / max(seen, 1):.5f} val_loss={val_loss:.5f} robot_samples_per_s={rate:.0f}")

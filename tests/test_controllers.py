@@ -38,7 +38,7 @@ def test_clairvoyant_is_the_centroid_on_the_true_weighted_field():
     world = World.generate(cfg, 1)
     p = np.random.default_rng(0).uniform(0, 256, (8, 2))
     lam = np.array([0.2, 0.5, 0.3])
-    goals = clairvoyant_goals(make_view(cfg, world, p, lam))
+    goals = clairvoyant_goals(make_view(cfg, world, p, lam), cfg)
     direct = CoverageGeometry(np.tensordot(lam, world.fields, axes=1), 1.0).evaluate(p)[2][0]
     has = CoverageGeometry(np.tensordot(lam, world.fields, axes=1), 1.0).evaluate(p)[1][0] > 0
     np.testing.assert_allclose(goals[has], direct[has], rtol=1e-9)
@@ -55,8 +55,8 @@ def test_centralized_cvt_ignores_what_nobody_has_seen():
     after = centralized_goals(make_view(cfg, altered, p, lam, team), cfg)
     np.testing.assert_array_equal(before, after)
     # The clairvoyant does see the change.
-    assert not np.allclose(clairvoyant_goals(make_view(cfg, world, p, lam)),
-                           clairvoyant_goals(make_view(cfg, altered, p, lam)))
+    assert not np.allclose(clairvoyant_goals(make_view(cfg, world, p, lam), cfg),
+                           clairvoyant_goals(make_view(cfg, altered, p, lam), cfg))
 
 
 def test_decentralized_cvt_ignores_out_of_range_robots_and_others_maps():
@@ -205,3 +205,67 @@ def test_decentralized_goals_match_per_robot_brute_force(layout):
             np.testing.assert_allclose(goals[i], expected, rtol=1e-9, atol=1e-9)
             own = decentralized_goal(robot_maps[i], p[i], nbrs[::-1], lam, cfg, {})     # any neighbour order
             np.testing.assert_array_equal(own, goals[i])
+
+
+# -- cvt.empty_cell_rule: a robot whose cell has no mass stays, or goes to its cell's area centroid --
+def test_area_centroids_are_the_mean_pixel_centre_of_each_cell():
+    from world_sim.geometry import area_centroids_px, cell_intervals
+    rng = np.random.default_rng(7)
+    p = rng.uniform(-0.5, 63.5, (9, 2))
+    p[1] = p[0] + [0.0, 1e-9]                       # a near-tie
+    lo, hi = cell_intervals(p, 48, 64)
+    got = area_centroids_px((lo, hi), p)
+    rows, cols = np.mgrid[0:48, 0:64]
+    label = np.argmin((cols[..., None] - p[:, 0]) ** 2 + (rows[..., None] - p[:, 1]) ** 2, axis=-1)
+    for i in range(len(p)):
+        if (label == i).any():
+            np.testing.assert_allclose(got[i], [cols[label == i].mean(), rows[label == i].mean()], rtol=1e-12)
+        else:
+            np.testing.assert_array_equal(got[i], p[i])
+
+
+def _field_in_one_corner(cfg):
+    """Fields with all mass in the lower-left 40 x 40 m: most robots' cells are empty."""
+    n = cfg.world.size_px
+    f = np.zeros((cfg.fields.num_fields, n, n))
+    f[:, :40, :40] = 1.0 / 1600.0
+    return World(cfg, f)
+
+
+@pytest.mark.parametrize("name", ["clairvoyant", "ccvt", "sfcc"])
+def test_empty_cells_stay_or_go_to_their_area_centroid(name):
+    from robot_node.controllers import cvt_velocities, empty_cell_goals
+    from world_sim.world import goal_velocity
+    cfg = small_cfg()
+    world = _field_in_one_corner(cfg)
+    p = np.array([[20.0, 20.0], [60.0, 10.0], [200.0, 200.0], [240.0, 30.0], [30.0, 230.0], [128.0, 128.0],
+                  [90.0, 160.0], [170.0, 90.0]])
+    lam = np.full(3, 1 / 3)
+    view = make_view(cfg, world, p, lam, observed_maps(cfg, world, p))
+    mass = lam @ view.true_masses
+    empty = ~(mass > 0)
+    assert 2 <= empty.sum() < len(p)
+    key = "cvt.expert_empty_cell_rule" if name == "clairvoyant" else "cvt.empty_cell_rule"
+    other = "cvt.empty_cell_rule" if name == "clairvoyant" else "cvt.expert_empty_cell_rule"
+    stay = cvt_velocities(name, view, cfg.replace(**{key: "stay", other: "geometric_centroid"}))
+    area = cvt_velocities(name, view, cfg.replace(**{key: "geometric_centroid", other: "stay"}))
+    np.testing.assert_array_equal(stay[empty], 0.0)
+    np.testing.assert_array_equal(area[~empty], stay[~empty])       # cells with mass: unchanged
+    targets = empty_cell_goals(view, cfg, "geometric_centroid")
+    np.testing.assert_array_equal(area[empty], goal_velocity(p, targets, cfg)[empty])
+    assert (np.linalg.norm(area[empty], axis=1) > 0).all()
+
+
+def test_decentralized_empty_cell_goes_to_its_window_cells_area_centroid():
+    cfg = small_cfg()
+    world = _field_in_one_corner(cfg)
+    p = np.array([[200.0, 150.0], [230.0, 150.0]])           # nothing but zeros in robot 0's window
+    own = observed_maps(cfg, world, p[:1])
+    lam = np.full(3, 1 / 3)
+    stay_cfg = cfg.replace(**{"cvt.empty_cell_rule": "stay", "cvt.expert_empty_cell_rule": "geometric_centroid"})
+    np.testing.assert_array_equal(decentralized_goal(own, p[0], p[1:], lam, stay_cfg), p[0])
+    geo = decentralized_goal(own, p[0], p[1:], lam, cfg.replace(**{"cvt.empty_cell_rule": "geometric_centroid",
+                                                                   "cvt.expert_empty_cell_rule": "stay"}))
+    # Window [136, 264) x [86, 214) cut to the world, minus robot 1's half: columns 136..214, rows 86..213
+    # (pixel centres), so the centroid is their middle, in metres (+0.5).
+    np.testing.assert_allclose(geo, [(136 + 214) / 2 + 0.5, (86 + 213) / 2 + 0.5], atol=1e-9)

@@ -90,13 +90,17 @@ def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
     from world_sim.config import load_config
 
     # One step by hand: robot 0's policy action is the label, robot 1's is perpendicular at half speed.
-    view = type("View", (), {"positions_m": np.array([[10.0, 10.0], [50.0, 50.0]])})()
+    view = type("View", (), {"positions_m": np.array([[10.0, 10.0], [50.0, 50.0]]),
+                             "adjacency": np.array([[False, True], [True, False]]),
+                             "field_weights": np.array([0.7, 0.3])})()
     step = LabelledStep(step=7, view=view, expert_goals_m=np.array([[13.0, 14.0], [50.0, 150.0]]),
                         expert_velocity=np.array([[0.6, 0.8], [0.0, 1.0]]), inputs=None,
                         policy_velocity=np.array([[0.6, 0.8], [0.5, 0.0]]), expert_drives=False)
-    row = step_row(3, step, half_crop_m=64.0, cnn_pixel_m=8.0)
+    row = step_row(3, step, half_crop_m=64.0, cnn_pixel_m=8.0, comm_radius_m=100.0, nbr_px=32)
     assert row[:3] == [3, 7, 0]
-    np.testing.assert_allclose(row[3:], [1.0, 0.75, 0.5, (0.0 + np.hypot(0.5, 1.0)) / 2, 52.5, 52.5, 0.5, 0.5, 1.0, 0.0])
+    # ... degree 1 each (p90 1), lambda max 0.7; the two neighbours' deposits land on different pixels.
+    np.testing.assert_allclose(row[3:], [1.0, 0.75, 0.5, (0.0 + np.hypot(0.5, 1.0)) / 2, 52.5, 52.5, 0.5, 0.5, 1.0, 0.0,
+                                         1.0, 1.0, 0.7, 0.0])
 
     cfg = load_config(TINY)
     LpacPolicy.new(cfg).save(tmp_path / "tiny.pt")
@@ -112,3 +116,30 @@ def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
     bad = subprocess.run([sys.executable, "scripts/imitation_fit.py", "--expert-prob", "1.0", "--out", str(out)],
                          cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode != 0 and "--expert-prob must be in [0, 1)" in bad.stderr
+
+
+def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
+    from robot_node.lpac import LpacPolicy
+    from scripts.train import Graphs
+    from world_sim.config import load_config
+
+    folders = []
+    for robots, first in ((4, 0), (6, 10)):
+        out = tmp_path / f"n{robots}"
+        gen = ["scripts/generate_dataset.py", "--config", str(TINY), "--out", str(out), "--envs", "2", "--first-env",
+               str(first), "--robots", str(robots), "--fields", "1", "--gaussians", "2", "--steps", "8",
+               "--sample-every", "4", "--workers", "1"]
+        assert run(*gen)[-1].startswith("envs_written=2")
+        folders.append(str(out))
+    graphs = Graphs(sorted(f for d in folders for f in Path(d).glob("shard_*.npz")))
+    assert graphs.sizes == [4, 6] and len(graphs) == 8
+    batches = graphs.batches(np.arange(len(graphs)), 3, np.random.default_rng(0))
+    assert sorted(np.concatenate(batches).tolist()) == list(range(8))           # each graph once
+    assert all(len(set(graphs.group[b])) == 1 and len(b) <= 3 for b in batches)    # one size per batch
+    assert {graphs.get("inputs", b).shape[1] for b in batches} == {4, 6}
+    run_dir = tmp_path / "run"
+    last = run("scripts/train.py", "--config", str(TINY), "--data", ",".join(folders), "--out", str(run_dir),
+               "--max-minutes", "0", "--epochs", "1", "--val-fraction", "0.25", "--threads", "1", "--batch-graphs", "3")
+    assert "epochs_done=1" in last[-1]
+    policy = LpacPolicy.load(run_dir / "best.pt", load_config(TINY))
+    assert policy.meta["swarm_sizes"] == [4, 6]

@@ -367,3 +367,48 @@ def test_position_noise_is_refused_on_the_ros_stack():
     with pytest.raises(ConfigError, match="robots.position_noise_std_m"):
         SimCore(cfg, run_id=1, now=0.0)
     refuse_on_ros(load_config(TINY))
+
+
+def test_ctrl_c_stops_the_sweep_in_one_line_and_a_rerun_finishes_it(tiny, local_run, tmp_path):
+    """SIGINT to the sweep (as Ctrl-C sends to its process group): no traceback, status 130, the jobs
+    it had finished kept, its workers gone; the rerun runs only the rest and equals the whole run."""
+    import signal
+    out = tmp_path / "out"
+    (tmp_path / "tmp").mkdir()
+    env = os.environ | PARALLEL_ENV | {"TMPDIR": str(tmp_path / "tmp")}
+    run = subprocess.Popen([sys.executable, "scripts/sweep.py", str(tiny["experiment"]), "--model", str(tiny["model"]),
+                            "--workers", "2", "--out", str(out)], cwd=ROOT, env=env, start_new_session=True,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (out / "results").exists() or not list((out / "results").rglob("*.npz")):
+            assert run.poll() is None and time.monotonic() < deadline, run.communicate()[1][-3000:]
+            time.sleep(0.05)
+        os.killpg(run.pid, signal.SIGINT)         # the whole group, as a terminal's Ctrl-C does
+        stdout, stderr = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    kept = len(list((out / "results").rglob("*.npz")))
+    if run.returncode == 0:
+        pytest.skip("the sweep finished before the interrupt reached it")
+    assert run.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr, stderr[-3000:]
+    assert "interrupted:" in stderr and "rerun the same command to resume" in stderr
+    deadline = time.monotonic() + 20              # no worker of the group is left (they may take a moment)
+    while _group_alive(run.pid):
+        assert time.monotonic() < deadline, subprocess.run(["ps", "-o", "pid,stat,args", "-g", str(run.pid)],
+                                                           capture_output=True, text=True).stdout
+        time.sleep(0.1)
+    kv = last_kv(sweep(tmp_path, tiny["experiment"], "--model", tiny["model"], "--workers", "1", "--out", out))
+    assert int(kv["resumed"]) == kept and int(kv["ran"]) == 8 - kept
+    assert_same(results(local_run), results(out))
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True

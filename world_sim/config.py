@@ -109,6 +109,21 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
+class CvtConfig:
+    """The CVT-family controllers: the clairvoyant expert (DAgger's labels) and the baselines C-CVT, D-CVT, SFCC."""
+    # Where a robot's Voronoi cell has no importance mass (the paper is silent): stay = keep its
+    # position (the cost's gradient there is zero: Lloyd's step); geometric_centroid = go to the
+    # cell's area centroid (CoverageControl 1.3.1).  Measured by scripts/empty_cells.py on 20 fair
+    # environments at 32 and at 64 robots (docs/lpac_diagnosis.md).
+    expert_empty_cell_rule: str = _f("stay", "measured: geometric_centroid is no better an expert (final max cost "
+                                     "x0.998 at 32 robots, x1.004 at 64), so the labels keep stay",
+                                     choices=("stay", "geometric_centroid"))
+    empty_cell_rule: str = _f("stay", "choice: the same rule as the expert (issue 19); geometric_centroid makes "
+                              "the baselines stronger (C-CVT final max cost x0.889 at 32 robots, x0.955 at 64)",
+                              choices=("stay", "geometric_centroid"))
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     """How the ROS nodes run (not what the world is): stepping, timeouts, the GNN transport.
 
@@ -177,6 +192,7 @@ class Config:
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     dual: DualConfig = field(default_factory=DualConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    cvt: CvtConfig = field(default_factory=CvtConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self):

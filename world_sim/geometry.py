@@ -362,6 +362,21 @@ def cell_intervals(positions_px: np.ndarray, rows: int, cols: int):
     return lo, hi
 
 
+def area_centroids_px(intervals, positions_px: np.ndarray) -> np.ndarray:
+    """Area centroid (col, row pixel-centre units) of each robot's cell: the mean of its pixel
+    centres; a robot whose cell has no pixel keeps its position.  Closed form per row interval."""
+    lo, hi = intervals                                           # (rows, N)
+    count = np.maximum(hi - lo + 1, 0).astype(np.float64)
+    area = count.sum(axis=0)
+    sum_col = (count * (lo + hi) * 0.5).sum(axis=0)
+    sum_row = (count * np.arange(lo.shape[0], dtype=np.float64)[:, None]).sum(axis=0)
+    out = np.array(positions_px, dtype=np.float64, copy=True)
+    has = area > 0
+    out[has, 0] = sum_col[has] / area[has]
+    out[has, 1] = sum_row[has] / area[has]
+    return out
+
+
 def _interval_sums(prefix: PrefixMoments, row: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """Sums (P, 3K) over columns lo..hi of each given row, and the S0 prefix sums at hi + 1 (P, K)."""
     nb, w, k = prefix.num_blocks, prefix.block, prefix.num_maps

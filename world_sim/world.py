@@ -49,17 +49,17 @@ def comm_adjacency(positions_m: np.ndarray, comm_radius_m: float) -> np.ndarray:
 
 
 def weighted_centroids(masses: np.ndarray, centroids_m: np.ndarray, weights: np.ndarray,
-                       positions_m: np.ndarray) -> np.ndarray:
+                       positions_m: np.ndarray, empty_goals_m: np.ndarray | None = None) -> np.ndarray:
     """Centroid of each cell under phi_w = sum_k w_k phi_k, from the per-map masses and centroids.
 
     Moments are linear in phi, so no second geometry pass is needed.  A cell of zero weighted mass
-    keeps the robot where it is.
+    sends its robot to ``empty_goals_m`` (default: where it is).
     """
     w = np.asarray(weights, dtype=np.float64)
     mass = w @ masses                                            # (N,)
     first = np.einsum("k,kn,knd->nd", w, masses, centroids_m)    # (N, 2)
     has = mass > 0
-    out = np.array(positions_m, dtype=np.float64, copy=True)
+    out = np.array(positions_m if empty_goals_m is None else empty_goals_m, dtype=np.float64, copy=True)
     out[has] = first[has] / mass[has, None]
     return out
 
