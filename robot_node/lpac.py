@@ -10,6 +10,7 @@ Graph filter:  Z_l = sum_{k=0..K} S^k X_{l-1} H_lk,  X_l = ReLU(Z_l),  S = D^-1/
 """
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 from pathlib import Path
 
@@ -76,7 +77,8 @@ class Perception(nn.Module):
             return self.head(self.convs(images))
         x = images
         for weight, bias, conv, act in self._folded_blocks():
-            x = act(F.conv2d(x, weight, bias, conv.stride, conv.padding))
+            # In place on the fresh convolution output: the same values, one allocation less.
+            x = F.leaky_relu(F.conv2d(x, weight, bias, conv.stride, conv.padding), act.negative_slope, inplace=True)
         return self.head(x)
 
 
@@ -222,6 +224,25 @@ def flush_subnormal(net: nn.Module) -> int:
                 count += int(tiny.sum())
                 t[tiny] = 0.0
     return count
+
+
+GLIBC_M_TRIM_THRESHOLD, GLIBC_M_MMAP_THRESHOLD = -1, -3      # mallopt parameters (malloc.h)
+
+
+def retain_freed_memory(trim_threshold_bytes: int = 256 << 20, mmap_threshold_bytes: int = 32 << 20) -> bool:
+    """Let glibc's malloc keep freed memory for the next allocation instead of returning it to the OS.
+
+    The batched forward over a swarm allocates and frees tens of MiB of 4 MiB activations per step;
+    glibc's adaptive thresholds often hand them back (trim, munmap) and the next step faults them in
+    again: 800-4300 page faults per step at 32 robots, 3-8 ms of a ~45 ms step.  Process-wide and
+    harmless to the arithmetic.  Returns False where the C library has no mallopt (not glibc).
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(GLIBC_M_TRIM_THRESHOLD, trim_threshold_bytes)) and \
+        bool(mallopt(GLIBC_M_MMAP_THRESHOLD, mmap_threshold_bytes))
 
 
 class CheckpointError(RuntimeError):

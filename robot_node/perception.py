@@ -10,6 +10,8 @@
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import torch
 
@@ -17,49 +19,147 @@ from world_sim.config import Config
 from world_sim.sensing import ObservationMaps, position_to_pixel
 
 NUM_CHANNELS = 4
+PAIRWISE_LANES = 8          # numpy's pairwise summation: 8 running sums, then a fixed tree
+PAIRWISE_MAX_PX = 128       # numpy splits longer runs recursively (not reproduced: no such blocks here)
 
 
 def area_downsample(image: np.ndarray, out_px: int) -> np.ndarray:
-    """Mean over square blocks: exact area averaging when the size divides evenly."""
+    """Mean over square blocks: exact area averaging when the size divides evenly.
+
+    float32 images get the bits of ``image.reshape(..., out_px, b, out_px, b).mean(axis=(-3, -1))``
+    (the reference; tests/test_lpac.py compares them) from a few whole-array additions in numpy's
+    own order, 3.5x faster on 256 -> 32 px crops: numpy's inner reduction loop sums one block row
+    of b contiguous pixels (``block_row_sums``), and adds the b row sums in turn to a zero.  A
+    single block (out_px 1) numpy sums as one run of b * b pixels: that case, and wide blocks,
+    take numpy's mean.
+    """
     h, w = image.shape[-2:]
     if h % out_px or w % out_px:
         raise ValueError(f"image of {h}x{w} px does not split into {out_px}x{out_px} blocks")
     b = h // out_px
-    return image.reshape(*image.shape[:-2], out_px, b, out_px, b).mean(axis=(-3, -1))
+    blocks = image.reshape(*image.shape[:-2], out_px, b, out_px, b)
+    if image.dtype != np.float32 or out_px == 1 or b > PAIRWISE_MAX_PX:
+        return blocks.mean(axis=(-3, -1))
+    rows = block_row_sums(blocks)                       # (..., out_px, b, out_px)
+    total = np.zeros(rows[..., 0, :].shape, np.float32)
+    for r in range(b):
+        total += rows[..., r, :]
+    total /= b * b
+    return total
+
+
+def block_row_sums(values: np.ndarray) -> np.ndarray:
+    """Sums over the last axis (n <= 128) in the order of numpy's float32 pairwise summation:
+    below 8 terms one by one from zero; else 8 lanes of strided running sums, combined as
+    ((l0 + l1) + (l2 + l3)) + ((l4 + l5) + (l6 + l7)), then the n % 8 remaining terms one by one."""
+    n = values.shape[-1]
+    if n < PAIRWISE_LANES:
+        total = np.zeros(values.shape[:-1], values.dtype)
+        for i in range(n):
+            total += values[..., i]
+        return total
+    lanes = values[..., :PAIRWISE_LANES]
+    tail = n - n % PAIRWISE_LANES
+    if tail > PAIRWISE_LANES:
+        lanes = lanes.copy()            # running sums (for 8 <= n < 16 the lanes are the values)
+        for i in range(PAIRWISE_LANES, tail, PAIRWISE_LANES):
+            lanes += values[..., i:i + PAIRWISE_LANES]
+    pairs = lanes[..., 0::2] + lanes[..., 1::2]
+    quads = pairs[..., 0::2] + pairs[..., 1::2]
+    total = quads[..., 0] + quads[..., 1]
+    for i in range(tail, n):
+        total += values[..., i]
+    return total
 
 
 def neighbour_channels(offsets_m: np.ndarray, comm_radius_m: float, out_px: int) -> np.ndarray:
     """Channels 2-3: neighbour offsets scaled by r_c, deposited where they point on the grid."""
-    img = np.zeros((2, out_px, out_px), np.float32)
+    offsets = np.reshape(offsets_m, (-1, 2))
+    return swarm_neighbour_channels(offsets, np.zeros(len(offsets), np.int64), 1, comm_radius_m, out_px)[0]
+
+
+def swarm_neighbour_channels(offsets_m: np.ndarray, owners: np.ndarray, num_robots: int, comm_radius_m: float,
+                             out_px: int) -> np.ndarray:
+    """Channels 2-3 of every robot (N, 2, px, px): offset k is robot owners[k]'s neighbour.  One
+    ``np.add.at`` adds, pixel by pixel, in the order of the offsets: per robot in the order of
+    its own list, as ``neighbour_channels`` does."""
+    img = np.zeros((num_robots, 2, out_px, out_px), np.float32)
     d = np.reshape(np.asarray(offsets_m, np.float64), (-1, 2)) / comm_radius_m   # in [-1, 1]
     if len(d):
         idx = np.clip(np.floor((d + 1.0) * (out_px / 2.0)).astype(np.int64), 0, out_px - 1)
-        np.add.at(img[0], (idx[:, 1], idx[:, 0]), d[:, 0])
-        np.add.at(img[1], (idx[:, 1], idx[:, 0]), d[:, 1])
+        np.add.at(img[:, 0], (owners, idx[:, 1], idx[:, 0]), d[:, 0])
+        np.add.at(img[:, 1], (owners, idx[:, 1], idx[:, 0]), d[:, 1])
     return img
+
+
+def normalised_weights(field_weights: np.ndarray) -> np.ndarray:
+    """lambda / sum(lambda) (float64), or lambda itself when it sums to zero."""
+    w = np.asarray(field_weights, np.float64)
+    total = w.sum()
+    return w / total if total > 0 else w
 
 
 def perception_input(maps: ObservationMaps, position_m: np.ndarray, neighbour_positions_m: np.ndarray,
                      field_weights: np.ndarray, cfg: Config) -> np.ndarray:
     """(4, cnn_map_px, cnn_map_px) float32 input of one robot, from its own information only."""
-    w = np.asarray(field_weights, np.float64)
-    total = w.sum()
-    w = w / total if total > 0 else w
     pixel = position_to_pixel(position_m, cfg.world.resolution_m_per_px, cfg.world.size_px)
-    imp, bnd = maps.crop(w, pixel, cfg.sensing.local_map_px)
     out = np.empty((NUM_CHANNELS, cfg.sensing.cnn_map_px, cfg.sensing.cnn_map_px), np.float32)
-    out[0] = area_downsample(imp, cfg.sensing.cnn_map_px) * (cfg.world.size_m ** 2)
-    out[1] = area_downsample(bnd, cfg.sensing.cnn_map_px)
+    out[:2] = map_channels(maps, normalised_weights(field_weights), pixel, cfg)
     offsets = np.reshape(neighbour_positions_m, (-1, 2)) - np.reshape(position_m, (1, 2))
     out[2:] = neighbour_channels(offsets, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px)
     return out
 
 
+def map_channels(maps: ObservationMaps, weights: np.ndarray, pixel: np.ndarray, cfg: Config) -> np.ndarray:
+    """Channels 0-1 (2, cnn_map_px, cnn_map_px) float32 of normalised weights: the crops of
+    ``ObservationMaps.crop``, read in place (no copies) and area-averaged."""
+    size, px = cfg.sensing.local_map_px, cfg.sensing.cnn_map_px
+    oc, orow = int(pixel[0]) - size // 2, int(pixel[1]) - size // 2
+    out = np.empty((2, px, px), np.float32)
+    out[0] = area_downsample(maps.weighted_window(weights, oc, orow, size, size, copy=False), px) * (cfg.world.size_m ** 2)
+    bnd = maps.boundary_window(oc, orow, size)
+    if bnd.any():               # 0/1 pixels: every summation order gives count / b^2 exactly
+        out[1] = area_downsample(bnd.astype(np.float32), px)
+    else:                       # most robots see no boundary
+        out[1] = 0.0
+    return out
+
+
+class MapChannelCache:
+    """Each robot's channels 0-1 of its last step, reused while what they are made of is unchanged:
+    the same maps object with no observation integrated since, the same pixel, the same weights.
+    A robot moves under a pixel per step, and the in-process episode does not re-sense a robot
+    still on its pixel: about half the robots reuse theirs."""
+
+    def __init__(self):
+        self._entries: dict[int, tuple] = {}        # robot -> (weakref to its maps, key, channels)
+
+    def channels(self, robot: int, maps: ObservationMaps, weights: np.ndarray, pixel: np.ndarray,
+                 cfg: Config) -> np.ndarray:
+        key = (int(pixel[0]), int(pixel[1]), maps.integrations, weights.tobytes(), cfg.sensing, cfg.world.size_m)
+        entry = self._entries.get(robot)
+        if entry is not None and entry[0]() is maps and entry[1] == key:
+            return entry[2]
+        channels = map_channels(maps, weights, pixel, cfg)
+        self._entries[robot] = (weakref.ref(maps), key, channels)   # weak: an old episode's maps may go
+        return channels
+
+
 def swarm_inputs(robot_maps: list[ObservationMaps], positions_m: np.ndarray, adjacency: np.ndarray,
-                 field_weights: np.ndarray, cfg: Config) -> np.ndarray:
-    """(N, 4, px, px): every robot's input, each built from that robot's information alone."""
-    return np.stack([perception_input(robot_maps[i], positions_m[i], positions_m[adjacency[i]], field_weights, cfg)
-                     for i in range(len(positions_m))])
+                 field_weights: np.ndarray, cfg: Config, cache: MapChannelCache | None = None) -> np.ndarray:
+    """(N, 4, px, px): every robot's input, each built from that robot's information alone: robot
+    i's is ``perception_input`` with its neighbours in index order, bit for bit (tests check)."""
+    p = np.asarray(positions_m)
+    n, px = len(p), cfg.sensing.cnn_map_px
+    w = normalised_weights(field_weights)
+    pixels = position_to_pixel(p, cfg.world.resolution_m_per_px, cfg.world.size_px)
+    out = np.empty((n, NUM_CHANNELS, px, px), np.float32)
+    for i in range(n):
+        out[i, :2] = cache.channels(i, robot_maps[i], w, pixels[i], cfg) if cache is not None \
+            else map_channels(robot_maps[i], w, pixels[i], cfg)
+    owners, neighbours = np.nonzero(np.asarray(adjacency, bool))           # row-major: i, then j ascending
+    out[:, 2:] = swarm_neighbour_channels(p[neighbours] - p[owners], owners, n, cfg.comm.comm_radius_m, px)
+    return out
 
 
 def dihedral(x: torch.Tensor, y: torch.Tensor, k: int):

@@ -7,7 +7,7 @@ import numpy as np
 
 from world_sim.config import Config
 from .controllers import CONTROLLERS, CvtController, SwarmView
-from .perception import swarm_inputs
+from .perception import MapChannelCache, swarm_inputs
 
 CONTROLLER_NAMES = CONTROLLERS + ("lpac", "lpac_delayed")
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "lpac_cpu.pt"
@@ -18,12 +18,17 @@ class LpacController:
     needs = {"robot_maps"}
 
     def __init__(self, cfg: Config, model_path: str | Path | None = None, may_differ: tuple = ()):
-        from .lpac import LpacPolicy
+        from .lpac import LpacPolicy, retain_freed_memory
         self.policy = LpacPolicy.load(model_path or DEFAULT_MODEL, cfg, may_differ)
+        retain_freed_memory()       # the swarm's activations are reused step after step
+        self.map_cache = MapChannelCache()
+
+    def inputs(self, view: SwarmView, cfg: Config) -> np.ndarray:
+        return swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg,
+                            self.map_cache)
 
     def __call__(self, view: SwarmView, cfg: Config) -> np.ndarray:
-        inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
-        return self.policy.act_batched(inputs, view.adjacency)
+        return self.policy.act_batched(self.inputs(view, cfg), view.adjacency)
 
 
 class DelayedLpacController(LpacController):
@@ -36,8 +41,7 @@ class DelayedLpacController(LpacController):
         self.previous = None
 
     def __call__(self, view: SwarmView, cfg: Config) -> np.ndarray:
-        inputs = swarm_inputs(view.robot_maps, view.positions_m, view.adjacency, view.field_weights, cfg)
-        velocity, self.previous = self.policy.act_delayed(inputs, view.adjacency, self.previous)
+        velocity, self.previous = self.policy.act_delayed(self.inputs(view, cfg), view.adjacency, self.previous)
         return velocity
 
 

@@ -4,11 +4,13 @@ import pytest
 import torch
 
 from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step, pack_delayed,
-                             shift_operator, staged_forward, unpack_delayed)
-from robot_node.perception import area_downsample, dihedral, neighbour_channels, perception_input
+                             retain_freed_memory, shift_operator, staged_forward, unpack_delayed)
+from robot_node.perception import (MapChannelCache, area_downsample, dihedral, neighbour_channels, perception_input,
+                                   swarm_inputs)
 from robot_node.registry import DEFAULT_MODEL
 from world_sim.config import Config
-from world_sim.sensing import ObservationMaps, sense
+from world_sim.sensing import ObservationMaps, position_to_pixel, sense
+from world_sim.world import comm_adjacency
 
 
 def random_graph(rng, n, p=0.3):
@@ -150,6 +152,88 @@ def test_perception_channels():
     ch = neighbour_channels(np.array([[50.0, 0.0]]), 256.0, 32)
     r, c = np.argwhere(ch[0] != 0)[0]
     assert (r, c) == (16, int((50 / 256 + 1) * 16))
+
+
+def numpy_block_mean(image, out_px):
+    """The reference area average: numpy's float32 mean over the blocks."""
+    b = image.shape[-1] // out_px
+    return image.reshape(*image.shape[:-2], out_px, b, out_px, b).mean(axis=(-3, -1))
+
+
+@pytest.mark.parametrize("block", [1, 2, 3, 7, 8, 9, 16, 17, 64, 128])
+def test_area_downsample_has_the_bits_of_numpys_block_mean(block):
+    rng = np.random.default_rng(block)
+    for out_px in (2, 3, 32 if block <= 16 else 4):
+        side = block * out_px
+        # Wide dynamic range and both signs: any other order of the additions shows.
+        img = (rng.standard_normal((3, side, side)) * np.exp(rng.uniform(-30, 30, (3, side, side)))).astype(np.float32)
+        np.testing.assert_array_equal(area_downsample(img, out_px), numpy_block_mean(img, out_px))
+        np.testing.assert_array_equal(area_downsample(img[1], out_px), numpy_block_mean(img[1], out_px))
+        big = np.zeros((side + 3, side + 5), np.float32)
+        big[1:-2, 2:-3] = img[0]
+        view = big[1:-2, 2:-3]                                   # strided, as read from a map in place
+        np.testing.assert_array_equal(area_downsample(view, out_px), numpy_block_mean(img[0], out_px))
+    zeros = np.full((2 * block, 2 * block), -0.0, np.float32)
+    assert not np.signbit(area_downsample(zeros, 2)).any()       # numpy's sum starts from +0
+
+
+def reference_input(maps, position_m, neighbours_m, lam, cfg):
+    """The definition of a robot's input: the crops of ObservationMaps.crop, numpy's block mean."""
+    w = lam / lam.sum()
+    pixel = position_to_pixel(position_m, cfg.world.resolution_m_per_px, cfg.world.size_px)
+    imp, bnd = maps.crop(w, pixel, cfg.sensing.local_map_px)
+    out = np.empty((4, 32, 32), np.float32)
+    out[0] = numpy_block_mean(imp, 32) * cfg.world.size_m ** 2
+    out[1] = numpy_block_mean(bnd, 32)
+    out[2:] = neighbour_channels(neighbours_m - position_m, cfg.comm.comm_radius_m, 32)
+    return out
+
+
+def test_swarm_inputs_equal_each_robots_own_input_bit_for_bit_step_after_step():
+    """The batched inputs (cached map channels, one deposit of every neighbour) are each robot's own
+    ``perception_input`` (the robot node's), and the definition, while robots move or stay, maps
+    change under a robot that stays, and the weights change."""
+    cfg = Config().replace(**{"world.size_m": 512.0})
+    rng = np.random.default_rng(4)
+    fields = (rng.random((2, 512, 512)) / 512 ** 2).astype(np.float32)
+    n = 6
+    pos = rng.uniform(20.0, 490.0, (n, 2))
+    pos[0] = [3.2, 509.9]                       # in a corner: a boundary channel
+    maps = [ObservationMaps(2, 512, cfg.sensing.local_map_px // 2) for _ in range(n)]
+    cache, lam = MapChannelCache(), np.array([1.0, 0.0])
+    for step in range(6):
+        moving = rng.random(n) < 0.5 if step else np.ones(n, bool)
+        pos[moving] = np.clip(pos[moving] + rng.uniform(-4.0, 4.0, (moving.sum(), 2)), 0.0, 511.9)
+        for i in np.flatnonzero(moving):
+            maps[i].integrate(sense(fields, position_to_pixel(pos[i], 1.0, 512), 64))
+        if step == 3:
+            lam = np.array([0.3, 0.7])
+        if step == 4:                           # new map content around a robot that stays
+            maps[2].integrate(sense(fields, position_to_pixel(pos[2], 1.0, 512) + 40, 64))
+        adj = comm_adjacency(pos, cfg.comm.comm_radius_m)
+        own = np.stack([perception_input(maps[i], pos[i], pos[adj[i]], lam, cfg) for i in range(n)])
+        np.testing.assert_array_equal(own, np.stack([reference_input(maps[i], pos[i], pos[adj[i]], lam, cfg)
+                                                     for i in range(n)]))
+        np.testing.assert_array_equal(swarm_inputs(maps, pos, adj, lam, cfg), own)
+        np.testing.assert_array_equal(swarm_inputs(maps, pos, adj, lam, cfg, cache), own)
+    assert own[0, 1].max() > 0 and own[:, 2:].any()
+    # A robot that stays reuses its channels until its maps take an observation.
+    w, pixel = lam / lam.sum(), position_to_pixel(pos[3], 1.0, 512)
+    kept = cache.channels(3, maps[3], w, pixel, cfg)
+    assert cache.channels(3, maps[3], w, pixel, cfg) is kept
+    maps[3].integrate(sense(fields, pixel, 64))
+    assert cache.channels(3, maps[3], w, pixel, cfg) is not kept
+    # Other maps with the same observation count and pixels (a new episode): nothing is reused.
+    other = [ObservationMaps(2, 512, cfg.sensing.local_map_px // 2) for _ in range(n)]
+    for i in range(n):
+        for _ in range(maps[i].integrations):
+            other[i].integrate(sense(fields[::-1].copy(), position_to_pixel(pos[i], 1.0, 512), 64))
+    np.testing.assert_array_equal(swarm_inputs(other, pos, adj, lam, cfg, cache), swarm_inputs(other, pos, adj, lam, cfg))
+
+
+def test_retain_freed_memory_applies_on_glibc():
+    import platform
+    assert retain_freed_memory() == (platform.libc_ver()[0] == "glibc")
 
 
 def test_dihedral_augmentation_turns_maps_vectors_and_actions_together():

@@ -137,6 +137,14 @@ def test_maps_accumulate_and_record_the_boundary():
     imp, bnd = maps.crop(np.array([1.0, 0.0]), np.array([2, 2]), 8)
     np.testing.assert_allclose(imp[2:, 2:], fields[0, :6, :6], rtol=1e-6)
     assert bnd[:2].all() and not bnd[2:, 2:].any()
+    # The boundary window: a read-only view inside the padding, zero-padded beyond it.
+    window = maps.boundary_window(-2, -2, 8)
+    assert window.base is not None and not window.flags.writeable
+    np.testing.assert_array_equal(window, bnd.astype(np.uint8))
+    beyond = maps.boundary_window(-12, -2, 8)
+    assert not beyond[:, :4].any() and beyond.flags.writeable
+    np.testing.assert_array_equal(beyond[:, 4:], maps.boundary[6:14, 0:4])
+    assert maps.integrations == 2
     with pytest.raises(ValueError, match="NaN or Inf"):
         bad = sense(fields, np.array([5, 5]), 8)
         bad.values[0, 0, 0] = np.nan

@@ -69,6 +69,9 @@ class ObservationMaps:
         self._cache_map = None
         self._cache_valid = None
         self.boundary = np.zeros((size_px + 2 * pad_px,) * 2, np.uint8)
+        # Observations integrated so far: while it stays, nothing in these maps changed (a key for
+        # caches of what is read from them, the boundary map included, which ``version`` ignores).
+        self.integrations = 0
 
     def integrate(self, obs: Observation) -> None:
         m, h, w = obs.values.shape
@@ -77,6 +80,7 @@ class ObservationMaps:
                              f"{obs.inside_world.shape}; expected ({self.importance.shape[0]}, h, w) and (h, w)")
         if not np.isfinite(obs.values).all():
             raise ValueError("observation values contain NaN or Inf")
+        self.integrations += 1
         wr, lr = window_slices(obs.origin_row_px, h, self.size_px)
         wc, lc = window_slices(obs.origin_col_px, w, self.size_px)
         new_values = obs.values[:, lr, lc]
@@ -171,12 +175,23 @@ class ObservationMaps:
             self.weighted(w, rows, cols, out=self._cache_map[rows, cols])
             self._cache_valid[br.start + i, bc.start + j] = True
 
+    def boundary_window(self, origin_col_px: int, origin_row_px: int, size_px: int) -> np.ndarray:
+        """The (size x size) uint8 boundary map on a window (origin in world pixels), zeros beyond the
+        padding.  A read-only view where the padding covers the window (always, for crops up to twice
+        the padding): a crop reads it every step and need not copy it."""
+        br, blr = window_slices(origin_row_px + self.pad_px, size_px, self.boundary.shape[0])
+        bc, blc = window_slices(origin_col_px + self.pad_px, size_px, self.boundary.shape[1])
+        if br.stop - br.start == size_px and bc.stop - bc.start == size_px:
+            view = self.boundary[br, bc]
+            view.flags.writeable = False
+            return view
+        out = np.zeros((size_px, size_px), np.uint8)
+        out[blr, blc] = self.boundary[br, bc]
+        return out
+
     def crop(self, weights: np.ndarray, pixel: np.ndarray, size_px: int):
         """Robot-centred (size x size) crops of the weighted importance and of the boundary map."""
         oc, orow = int(pixel[0]) - size_px // 2, int(pixel[1]) - size_px // 2
         imp = self.weighted_window(weights, oc, orow, size_px, size_px)
-        br, blr = window_slices(orow + self.pad_px, size_px, self.boundary.shape[0])
-        bc, blc = window_slices(oc + self.pad_px, size_px, self.boundary.shape[1])
-        bnd = np.zeros((size_px, size_px), np.float32)
-        bnd[blr, blc] = self.boundary[br, bc]
+        bnd = self.boundary_window(oc, orow, size_px).astype(np.float32)
         return imp, bnd
