@@ -118,10 +118,14 @@ def test_commands_nan_inf_huge_future_past_and_unknown_are_counted_and_never_rai
     for kind in ("non_finite_velocity", "future_step", "step_out_of_range", "off_grid_stamp", "unknown_sender"):
         assert kinds.get(kind, 0) > 0, (kind, kinds)
     assert core.step == 0
-    # over-speed is clipped and counted; the step completes; a command for the closed step is stale
-    out = answer(core, range(N), 0.2, v=(1e9, 0.0))
+    # over-speed is dropped and counted, and takes no robot's place: the genuine commands complete
+    # the step; a command for the closed step is stale
+    assert answer(core, range(N), 0.2, v=(1e9, 0.0)) == [] and core.step == 0
+    out = answer(core, range(N), 0.25, v=(vmax * 0.6, vmax * 0.8))
     assert [s.step for s in out] == [1]
-    assert np.sqrt(((out[0].positions_m - core.setup.start_m) ** 2).sum(-1)).max() <= vmax * dt + 1e-9
+    np.testing.assert_allclose(out[0].positions_m - core.setup.start_m,
+                               np.clip(core.setup.start_m + [vmax * 0.6 * dt, vmax * 0.8 * dt], 0, cfg.world.size_m)
+                               - core.setup.start_m)
     assert states(core.on_command(0, cmd(0, (0.0, 0.0)), 0.3)) == []
     kinds = core.rejections.by_kind()
     assert kinds["over_speed"] == N and kinds["stale_step"] == 1

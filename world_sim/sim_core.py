@@ -46,7 +46,7 @@ from .lockstep import Lockstep, LockstepError
 from .position_noise import refuse_on_ros
 from .stepper import WorldStepper
 
-MAX_COMMAND_SPEED_FACTOR = 1.0 + 1e-9     # commands above v_max are clipped (and counted)
+MAX_COMMAND_SPEED_FACTOR = 1.0 + 1e-9     # commands above v_max (beyond rounding) are dropped and counted
 PUBLISHER_GRACE_S = 3.0                   # the graph may learn a new node's name after its first message
 
 
@@ -189,8 +189,11 @@ class SimCore:
             return out
         speed = math.hypot(*cmd.velocity)
         if speed > self.cfg.dynamics.max_speed_m_per_s * MAX_COMMAND_SPEED_FACTOR:
-            self._reject(ns(robot), Rejection("over_speed", f"cmd_vel speed {speed:.6g} m/s clipped to "
-                                              f"{self.cfg.dynamics.max_speed_m_per_s} m/s"), out)
+            # Every robot node clips its command to v_max: a faster one is not a robot's, and must
+            # not take the robot's place in the step (the genuine command still can).
+            self._reject(ns(robot), Rejection("over_speed", f"cmd_vel speed {speed:.6g} m/s above v_max "
+                                              f"{self.cfg.dynamics.max_speed_m_per_s} m/s: dropped"), out)
+            return out
         if not self.lockstep:
             if self.book.live[robot]:
                 self.latest_cmd[robot] = cmd.velocity
