@@ -29,6 +29,7 @@
       # this robot's own perception (the LPAC checkpoint was built for them)
       local_map_px: 256
       cnn_map_px: 32
+      fine_map_px: 0            # > 0: a full-resolution crop as 2 more CNN channels (6-channel model)
     comm:
       comm_radius_m: 256.0      # beacon / GNN range
     dynamics:

@@ -23,7 +23,7 @@ class LabelledStep:
     view: SwarmView
     expert_goals_m: np.ndarray          # (N, 2) clairvoyant centroids on the true phi_lambda
     expert_velocity: np.ndarray         # (N, 2) the label
-    inputs: np.ndarray | None           # (N, 4, px, px) what each robot perceives (None if not built)
+    inputs: np.ndarray | None           # (N, C, px, px) what each robot perceives (None if not built)
     policy_velocity: np.ndarray | None  # (N, 2) the policy's action (None if it did not act)
     expert_drives: bool
 

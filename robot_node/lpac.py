@@ -20,7 +20,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from world_sim.config import Config, ModelConfig
-from .perception import NUM_CHANNELS
+from .perception import PAPER_CHANNELS, num_channels
 
 CHECKPOINT_FORMAT = 1
 
@@ -39,12 +39,12 @@ class Perception(nn.Module):
     In eval mode without autograd, each BatchNorm is folded into its convolution: the same function
     with one pass less over the activations, 6-8% faster per robot here (alternating timed blocks).
     The folded weights are cached and rebuilt whenever a parameter or running statistic changes in
-    place (an optimiser step, load_state_dict).
+    place (an optimiser step, load_state_dict, a training-mode forward).
     """
 
-    def __init__(self, m: ModelConfig, image_px: int):
+    def __init__(self, m: ModelConfig, image_px: int, in_channels: int = PAPER_CHANNELS):
         super().__init__()
-        layers, ch = [], NUM_CHANNELS
+        layers, ch = [], in_channels
         for _ in range(m.cnn_layers):
             layers += [nn.Conv2d(ch, m.cnn_channels, m.cnn_kernel_px, stride=1, padding=m.cnn_kernel_px // 2),
                        nn.BatchNorm2d(m.cnn_channels), nn.LeakyReLU()]
@@ -58,8 +58,11 @@ class Perception(nn.Module):
         return [mods[i:i + 3] for i in range(0, len(mods), 3)]
 
     def _folded_blocks(self) -> list:
+        # A training-mode forward updates the running statistics without bumping their version;
+        # it bumps num_batches_tracked's, which stands in for them.
         tensors = [t for conv, bn, _ in self._blocks()
-                   for t in (conv.weight, conv.bias, bn.weight, bn.bias, bn.running_mean, bn.running_var)]
+                   for t in (conv.weight, conv.bias, bn.weight, bn.bias, bn.running_mean, bn.running_var,
+                             bn.num_batches_tracked)]
         key = tuple((t.data_ptr(), t._version) for t in tensors)
         if self._folded is None or self._folded[0] != key:
             blocks = []
@@ -105,9 +108,9 @@ class GraphFilter(nn.Module):
 
 
 class LpacNet(nn.Module):
-    def __init__(self, m: ModelConfig, image_px: int):
+    def __init__(self, m: ModelConfig, image_px: int, in_channels: int = PAPER_CHANNELS):
         super().__init__()
-        self.perception = Perception(m, image_px)
+        self.perception = Perception(m, image_px, in_channels)
         dims = [m.cnn_feature_dim] + [m.gnn_hidden_dim] * m.gnn_layers
         self.gnn = nn.ModuleList(GraphFilter(a, b, m.gnn_hops) for a, b in zip(dims[:-1], dims[1:]))
         mlp, width = [], dims[-1]
@@ -118,6 +121,15 @@ class LpacNet(nn.Module):
         # Actions are learnt normalised; the normalisation travels with the weights.
         self.register_buffer("action_mean", torch.zeros(2))
         self.register_buffer("action_std", torch.ones(2))
+
+    @classmethod
+    def for_config(cls, cfg: Config) -> "LpacNet":
+        """The network for ``cfg``'s model, CNN image side and input channels (sensing.fine_map_px)."""
+        return cls(cfg.model, cfg.sensing.cnn_map_px, num_channels(cfg))
+
+    @property
+    def in_channels(self) -> int:
+        return self.perception.convs[0].in_channels
 
     def forward(self, images: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
         """images (B, N, C, H, W), adjacency (B, N, N) -> normalised actions (B, N, 2)."""
@@ -256,6 +268,24 @@ def _model_keys(cfg: Config) -> dict:
     return keys | {"comm.comm_radius_m": cfg.comm.comm_radius_m, "world.size_m": cfg.world.size_m}
 
 
+def checkpoint_keys(payload: dict) -> dict:
+    """A checkpoint's stored keys; a key it lacks (added to the schema after it was saved) reads as
+    that key's schema default, which is what the network was built with."""
+    return _model_keys(Config()) | payload["keys"]
+
+
+def _read_checkpoint(path: Path) -> dict:
+    if not path.is_file():
+        raise CheckpointError(f"LPAC model file '{path}' does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a corrupt file
+        raise CheckpointError(f"LPAC model file '{path}' is unreadable or corrupt: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "keys" not in payload:
+        raise CheckpointError(f"LPAC model file '{path}' is not a format-{CHECKPOINT_FORMAT} checkpoint")
+    return payload
+
+
 # Keys a run may set apart from the checkpoint's to study generalisation (the paper: "the same model
 # is used for all experiments without further training"): they change what the robots see, not the
 # network's shape.  Only when the caller names them (scripts/sweep.py, from an experiment file).
@@ -270,7 +300,7 @@ class LpacPolicy:
 
     @classmethod
     def new(cls, cfg: Config) -> "LpacPolicy":
-        return cls(LpacNet(cfg.model, cfg.sensing.cnn_map_px), cfg)
+        return cls(LpacNet.for_config(cfg), cfg)
 
     def save(self, path: str | Path, meta: dict | None = None) -> None:
         path = Path(path)
@@ -281,26 +311,32 @@ class LpacPolicy:
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: str | Path, cfg: Config, may_differ: tuple = ()) -> "LpacPolicy":
-        """``may_differ``: keys of GENERALIZATION_KEYS the run may set otherwise than the checkpoint."""
+    def load(cls, path: str | Path, cfg: Config, may_differ: tuple = (), widen: bool = False) -> "LpacPolicy":
+        """``may_differ``: keys of GENERALIZATION_KEYS the run may set otherwise than the checkpoint.
+        ``widen``: a checkpoint of the paper's 4 channels loads for a ``cfg`` with sensing.fine_map_px
+        > 0 through ``widen_to`` (a warm start that acts as the checkpoint does)."""
         path = Path(path)
         bad = sorted(set(may_differ) - set(GENERALIZATION_KEYS))
         if bad:
             raise CheckpointError(f"keys {bad} cannot differ from the checkpoint's (only {list(GENERALIZATION_KEYS)})")
-        if not path.is_file():
-            raise CheckpointError(f"LPAC model file '{path}' does not exist")
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises several types for a corrupt file
-            raise CheckpointError(f"LPAC model file '{path}' is unreadable or corrupt: {exc}") from exc
-        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"LPAC model file '{path}' is not a format-{CHECKPOINT_FORMAT} checkpoint")
-        want, have = _model_keys(cfg), payload["keys"]
+        payload = _read_checkpoint(path)
+        have = checkpoint_keys(payload)
+        if widen and cfg.sensing.fine_map_px and have["sensing.fine_map_px"] == 0:
+            paper = cfg.replace(**{"sensing.fine_map_px": 0})
+            return widen_to(cls._from_payload(payload, path, paper, may_differ), cfg)
+        return cls._from_payload(payload, path, cfg, may_differ)
+
+    @classmethod
+    def _from_payload(cls, payload: dict, path: Path, cfg: Config, may_differ: tuple) -> "LpacPolicy":
+        want, have = _model_keys(cfg), checkpoint_keys(payload)
         diffs = [f"{k}: checkpoint {have.get(k)!r} vs config {v!r}" for k, v in want.items()
                  if have.get(k) != v and k not in may_differ]
         if diffs:
-            raise CheckpointError(f"LPAC model file '{path}' was built for another config: " + "; ".join(diffs))
-        net = LpacNet(cfg.model, cfg.sensing.cnn_map_px)
+            hint = ""
+            if have.get("sensing.fine_map_px") == 0 and cfg.sensing.fine_map_px:
+                hint = " (a 4-channel model warm-starts a fine_map_px one: scripts/train.py --init)"
+            raise CheckpointError(f"LPAC model file '{path}' was built for another config: " + "; ".join(diffs) + hint)
+        net = LpacNet.for_config(cfg)
         try:
             net.load_state_dict(payload["state_dict"])
         except RuntimeError as exc:
@@ -333,3 +369,26 @@ class LpacPolicy:
     def act_staged(self, inputs: np.ndarray, adjacency: np.ndarray) -> np.ndarray:
         return self._to_velocity(staged_forward(self.net, torch.from_numpy(np.asarray(inputs, np.float32)),
                                                 np.asarray(adjacency, bool)))
+
+
+def widen_to(policy: LpacPolicy, cfg: Config) -> LpacPolicy:
+    """``policy`` (the paper's 4 input channels) as a network for ``cfg`` with sensing.fine_map_px > 0:
+    every weight copied, the first convolution's weights on the new input channels zero.  The new
+    channels come last (robot_node/perception.py), so the widened network acts exactly as the old one
+    until training moves those weights."""
+    if num_channels(policy.cfg) != PAPER_CHANNELS or num_channels(cfg) == PAPER_CHANNELS:
+        raise CheckpointError(f"widening goes from sensing.fine_map_px 0 to > 0, not from "
+                              f"{policy.cfg.sensing.fine_map_px} to {cfg.sensing.fine_map_px}")
+    old, new = _model_keys(policy.cfg), _model_keys(cfg)
+    diffs = [f"{k}: model {old[k]!r} vs config {v!r}" for k, v in new.items()
+             if k != "sensing.fine_map_px" and old[k] != v]
+    if diffs:
+        raise CheckpointError("widening keeps every other model key: " + "; ".join(diffs))
+    net = LpacNet.for_config(cfg)
+    state = policy.net.state_dict()
+    first = "perception.convs.0.weight"
+    w = state[first]
+    extra = w.new_zeros((w.shape[0], net.in_channels - w.shape[1], *w.shape[2:]))
+    state[first] = torch.cat([w, extra], dim=1)
+    net.load_state_dict(state)
+    return LpacPolicy(net, cfg, dict(policy.meta) | {"widened_from_channels": int(w.shape[1])})

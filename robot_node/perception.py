@@ -1,4 +1,5 @@
-"""The LPAC perception input of one robot: a 4-channel image (paper, Sec. III-B, Perception).
+"""The LPAC perception input of one robot: a 4-channel image (paper, Sec. III-B, Perception),
+with two more channels when ``sensing.fine_map_px`` > 0 (multi-scale perception, beyond the paper).
 
 - channel 0: the robot's own observed phi_lambda / sum(lambda), cropped local_map_px around it
   and area-averaged down to cnn_map_px (no aliasing), times the world area so that a uniform
@@ -6,7 +7,11 @@
   and leaves the CVT geometry unchanged);
 - channel 1: the boundary map, same crop, area-averaged (the fraction of seen out-of-world pixels);
 - channels 2-3: each in-range neighbour's offset (dx, dy) / r_c, added at the pixel of that
-  offset on a grid spanning +-r_c around the robot.
+  offset on a grid spanning +-r_c around the robot;
+- channels 4-5 (fine_map_px > 0): channels 0 and 1 again on the centred fine_map_px crop, so a
+  CNN pixel spans fine_map_px / cnn_map_px map pixels there instead of local_map_px / cnn_map_px
+  (late in an episode the goal often lies within one coarse pixel of the robot).  They come last
+  so that a 4-channel network widens with zero weights on them (robot_node/lpac.widen_to).
 """
 from __future__ import annotations
 
@@ -18,9 +23,21 @@ import torch
 from world_sim.config import Config
 from world_sim.sensing import ObservationMaps, position_to_pixel
 
-NUM_CHANNELS = 4
+PAPER_CHANNELS = 4          # importance, boundary, neighbour dx, dy
+FINE_CHANNELS = 2           # importance and boundary of the fine crop (sensing.fine_map_px > 0)
 PAIRWISE_LANES = 8          # numpy's pairwise summation: 8 running sums, then a fixed tree
 PAIRWISE_MAX_PX = 128       # numpy splits longer runs recursively (not reproduced: no such blocks here)
+
+
+def num_channels(cfg: Config) -> int:
+    """Channels of the CNN input under ``cfg``: the paper's 4, plus 2 with a fine crop."""
+    return PAPER_CHANNELS + (FINE_CHANNELS if cfg.sensing.fine_map_px else 0)
+
+
+def map_channel_index(cfg: Config) -> list[int]:
+    """Input channels that are map images (scalars per pixel; the others are the neighbour vectors),
+    in the order ``map_channels`` returns them."""
+    return [0, 1] + list(range(PAPER_CHANNELS, num_channels(cfg)))
 
 
 def area_downsample(image: np.ndarray, out_px: int) -> np.ndarray:
@@ -101,33 +118,45 @@ def normalised_weights(field_weights: np.ndarray) -> np.ndarray:
 
 def perception_input(maps: ObservationMaps, position_m: np.ndarray, neighbour_positions_m: np.ndarray,
                      field_weights: np.ndarray, cfg: Config) -> np.ndarray:
-    """(4, cnn_map_px, cnn_map_px) float32 input of one robot, from its own information only."""
+    """(num_channels(cfg), cnn_map_px, cnn_map_px) float32 input of one robot, from its own information only."""
     pixel = position_to_pixel(position_m, cfg.world.resolution_m_per_px, cfg.world.size_px)
-    out = np.empty((NUM_CHANNELS, cfg.sensing.cnn_map_px, cfg.sensing.cnn_map_px), np.float32)
-    out[:2] = map_channels(maps, normalised_weights(field_weights), pixel, cfg)
+    out = np.empty((num_channels(cfg), cfg.sensing.cnn_map_px, cfg.sensing.cnn_map_px), np.float32)
+    out[map_channel_index(cfg)] = map_channels(maps, normalised_weights(field_weights), pixel, cfg)
     offsets = np.reshape(neighbour_positions_m, (-1, 2)) - np.reshape(position_m, (1, 2))
-    out[2:] = neighbour_channels(offsets, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px)
+    out[2:4] = neighbour_channels(offsets, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px)
     return out
 
 
 def map_channels(maps: ObservationMaps, weights: np.ndarray, pixel: np.ndarray, cfg: Config) -> np.ndarray:
-    """Channels 0-1 (2, cnn_map_px, cnn_map_px) float32 of normalised weights: the crops of
-    ``ObservationMaps.crop``, read in place (no copies) and area-averaged."""
-    size, px = cfg.sensing.local_map_px, cfg.sensing.cnn_map_px
+    """The map channels (2, or 4 with a fine crop; cnn_map_px square, float32) of normalised weights:
+    importance and boundary of the local_map_px crop of ``ObservationMaps.crop``, then of the centred
+    fine_map_px crop, read in place (no copies) and area-averaged."""
+    size, fine, px = cfg.sensing.local_map_px, cfg.sensing.fine_map_px, cfg.sensing.cnn_map_px
     oc, orow = int(pixel[0]) - size // 2, int(pixel[1]) - size // 2
-    out = np.empty((2, px, px), np.float32)
-    out[0] = area_downsample(maps.weighted_window(weights, oc, orow, size, size, copy=False), px) * (cfg.world.size_m ** 2)
-    bnd = maps.boundary_window(oc, orow, size)
-    if bnd.any():               # 0/1 pixels: every summation order gives count / b^2 exactly
-        out[1] = area_downsample(bnd.astype(np.float32), px)
-    else:                       # most robots see no boundary
-        out[1] = 0.0
+    importance = maps.weighted_window(weights, oc, orow, size, size, copy=False)
+    boundary = maps.boundary_window(oc, orow, size)
+    out = np.empty((num_channels(cfg) - 2, px, px), np.float32)          # all but the neighbour vectors
+    out[0], out[1] = crop_channels(importance, boundary, px, cfg.world.size_m)
+    if fine:
+        # Both sides are even: the fine crop (origin pixel - fine/2) is the centre of the local one.
+        inner = slice(size // 2 - fine // 2, size // 2 + fine // 2)
+        out[2], out[3] = crop_channels(importance[inner, inner], boundary[inner, inner], px, cfg.world.size_m)
     return out
 
 
+def crop_channels(importance: np.ndarray, boundary: np.ndarray, out_px: int, world_size_m: float):
+    """One crop's importance (times the world area: a uniform unit-mass field reads 1) and boundary
+    fraction, area-averaged to out_px."""
+    imp = area_downsample(importance, out_px) * (world_size_m ** 2)
+    if boundary.any():          # 0/1 pixels: every summation order gives count / b^2 exactly
+        return imp, area_downsample(boundary.astype(np.float32), out_px)
+    return imp, 0.0             # most robots see no boundary
+
+
 class MapChannelCache:
-    """Each robot's channels 0-1 of its last step, reused while what they are made of is unchanged:
-    the same maps object with no observation integrated since, the same pixel, the same weights.
+    """Each robot's map channels (``map_channels``) of its last step, reused while what they are made
+    of is unchanged: the same maps object with no observation integrated since, the same pixel, the
+    same weights.
     A robot moves under a pixel per step, and the in-process episode does not re-sense a robot
     still on its pixel: about half the robots reuse theirs."""
 
@@ -147,18 +176,19 @@ class MapChannelCache:
 
 def swarm_inputs(robot_maps: list[ObservationMaps], positions_m: np.ndarray, adjacency: np.ndarray,
                  field_weights: np.ndarray, cfg: Config, cache: MapChannelCache | None = None) -> np.ndarray:
-    """(N, 4, px, px): every robot's input, each built from that robot's information alone: robot
-    i's is ``perception_input`` with its neighbours in index order, bit for bit (tests check)."""
+    """(N, num_channels(cfg), px, px): every robot's input, each built from that robot's information
+    alone: robot i's is ``perception_input`` with its neighbours in index order, bit for bit (tests check)."""
     p = np.asarray(positions_m)
     n, px = len(p), cfg.sensing.cnn_map_px
     w = normalised_weights(field_weights)
     pixels = position_to_pixel(p, cfg.world.resolution_m_per_px, cfg.world.size_px)
-    out = np.empty((n, NUM_CHANNELS, px, px), np.float32)
+    out = np.empty((n, num_channels(cfg), px, px), np.float32)
+    index = map_channel_index(cfg)
     for i in range(n):
-        out[i, :2] = cache.channels(i, robot_maps[i], w, pixels[i], cfg) if cache is not None \
+        out[i, index] = cache.channels(i, robot_maps[i], w, pixels[i], cfg) if cache is not None \
             else map_channels(robot_maps[i], w, pixels[i], cfg)
     owners, neighbours = np.nonzero(np.asarray(adjacency, bool))           # row-major: i, then j ascending
-    out[:, 2:] = swarm_neighbour_channels(p[neighbours] - p[owners], owners, n, cfg.comm.comm_radius_m, px)
+    out[:, 2:4] = swarm_neighbour_channels(p[neighbours] - p[owners], owners, n, cfg.comm.comm_radius_m, px)
     return out
 
 
@@ -166,14 +196,14 @@ def dihedral(x: torch.Tensor, y: torch.Tensor, k: int):
     """Apply symmetry k of the square's group to images (..., C, H, W) and actions (..., 2).
 
     Image axes are (row = y, col = x); channels 2-3 and the actions are (x, y) vectors and turn
-    with the image.
+    with the image; every other channel (0-1, and the fine crop's 4-5) is a map and only moves.
     """
     vec = torch.stack([x[..., 2, :, :], x[..., 3, :, :]], dim=-1)       # (..., H, W, 2)
-    maps, a = x[..., :2, :, :], y
+    maps, a = torch.cat([x[..., :2, :, :], x[..., PAPER_CHANNELS:, :, :]], dim=-3), y
     if k & 1:   # mirror x
         maps, vec, a = maps.flip(-1), vec.flip(-2) * vec.new_tensor([-1.0, 1.0]), a * a.new_tensor([-1.0, 1.0])
     if k & 2:   # mirror y
         maps, vec, a = maps.flip(-2), vec.flip(-3) * vec.new_tensor([1.0, -1.0]), a * a.new_tensor([1.0, -1.0])
     if k & 4:   # swap x and y
         maps, vec, a = maps.transpose(-1, -2), vec.transpose(-2, -3).flip(-1), a.flip(-1)
-    return torch.cat([maps, vec.movedim(-1, -3)], dim=-3), a
+    return torch.cat([maps[..., :2, :, :], vec.movedim(-1, -3), maps[..., 2:, :, :]], dim=-3), a

@@ -4,7 +4,8 @@ Per robot and step, as the ROS node runs it: building the perception input, the 
 folded; the unfolded layers are the baseline, timed in alternating blocks), one graph-filter hop
 (neighbour sum) and one layer's combine, the action MLP.  Each figure is a median over blocks.
 Training: robot samples per second for fp32 and bf16 autocast on --threads threads (ratio
-printed).  Last line key=value.
+printed; --train 0 leaves it out).  --config FILE times that config's network and input (e.g.
+config/lpac_multiscale.toml: 6 input channels).  Last line key=value.
 """
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ import numpy as np
 import torch
 
 from robot_node.lpac import LpacNet, neighbour_sum
-from robot_node.perception import perception_input
-from world_sim.config import Config
+from robot_node.perception import num_channels, perception_input
+from world_sim.config import load_config
 from world_sim.fields import generate_fields
 from world_sim.sensing import ObservationMaps, sense
 
@@ -44,10 +45,12 @@ def main():
     ap.add_argument("--threads", type=int, default=2, help="training threads")
     ap.add_argument("--batch-graphs", type=int, default=8)
     ap.add_argument("--neighbours", type=int, default=6)
+    ap.add_argument("--config", default=None, help="TOML config (default: the schema defaults, the paper's)")
+    ap.add_argument("--train", type=int, default=1, help="0: per-robot inference only")
     args = ap.parse_args()
-    cfg = Config()
+    cfg = load_config(args.config)
     rng = np.random.default_rng(0)
-    net = LpacNet(cfg.model, cfg.sensing.cnn_map_px).eval()
+    net = LpacNet.for_config(cfg).eval()
 
     torch.set_num_threads(1)
     fields = generate_fields(cfg, rng)
@@ -75,12 +78,18 @@ def main():
     print(f"CNN with BatchNorm unfolded {t_cnn_unfolded:.3f} ms -> folding is {fold_speedup:.2f}x (median of paired blocks)")
     print(f"GNN per robot: hop sum ({args.neighbours} nbrs) {t_hop:.3f} ms, layer combine {t_combine:.3f} ms "
           f"-> {cfg.model.gnn_layers} layers x {cfg.model.gnn_hops} hops {gnn:.3f} ms (+ network rounds)")
+    inference = (f"perception_action_ms={per_robot:.3f} input_ms={t_input:.3f} cnn_ms={t_cnn:.3f} "
+                 f"channels={num_channels(cfg)} bn_fold_speedup={fold_speedup:.2f} gnn_compute_ms={gnn:.3f}")
+    if not args.train:
+        print(inference)
+        return
 
     torch.set_num_threads(args.threads)
     net.train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-3)
     b, n = args.batch_graphs, cfg.robots.num_robots
-    xb = torch.randn(b, n, 4, 32, 32)
+    px = cfg.sensing.cnn_map_px
+    xb = torch.randn(b, n, num_channels(cfg), px, px)
     adj = torch.rand(b, n, n) < 0.2
     adj = adj | adj.transpose(1, 2)
     yb = torch.randn(b, n, 2)
@@ -95,8 +104,7 @@ def main():
             opt.step()
         rates[bf16] = b * n / (timed_ms(step, 5, blocks=1) / 1e3)
         print(f"training {'bf16' if bf16 else 'fp32'}: {rates[bf16]:.0f} robot samples/s on {args.threads} threads")
-    print(f"perception_action_ms={per_robot:.3f} cnn_ms={t_cnn:.3f} bn_fold_speedup={fold_speedup:.2f} "
-          f"gnn_compute_ms={gnn:.3f} train_fp32_sps={rates[False]:.0f} "
+    print(f"{inference} train_fp32_sps={rates[False]:.0f} "
           f"train_bf16_sps={rates[True]:.0f} bf16_speedup={rates[True] / rates[False]:.2f}")
 
 

@@ -79,6 +79,21 @@ def run_job(job) -> dict:
                 seconds=elapsed, steps=len(records) - 1)
 
 
+def check_model(model_file: Path, tables: dict) -> None:
+    """The checkpoint loads for the config (missing, or built for other keys, e.g. another
+    sensing.fine_map_px): one line before any episode runs, not a worker's traceback."""
+    from robot_node.lpac import CheckpointError, LpacPolicy
+    from world_sim.config import config_from_dict
+    try:
+        cfg = config_from_dict(tables)
+    except ConfigError as exc:
+        raise SystemExit(str(exc)) from None
+    try:
+        LpacPolicy.load(model_file, cfg)        # the flags set no model key
+    except CheckpointError as exc:
+        raise SystemExit(f"--model: {exc}") from None
+
+
 def write_result(path: Path, result: dict) -> None:
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, **result)
@@ -191,8 +206,8 @@ def main():
         raise SystemExit(str(exc)) from None
     from robot_node.registry import DEFAULT_MODEL
     model_file = Path(args.model or DEFAULT_MODEL)
-    if any(c.startswith("lpac") for c in controllers) and not model_file.is_file():
-        raise SystemExit(f"--model: LPAC model file '{model_file}' does not exist")
+    if any(c.startswith("lpac") for c in controllers):
+        check_model(model_file, tables)
     out = Path(args.out)
     envs = list(range(args.envs))
     # Slowest controllers first keeps both cores busy to the end.

@@ -1,11 +1,13 @@
 """Imitation dataset for LPAC: single-field environments driven by an expert or a learned policy.
 
-Every sampled state stores, for each robot, what that robot perceives (the 4-channel input), the
-communication graph and the clairvoyant CVT action (the label).  With --policy CKPT the robots are
-driven by that LPAC checkpoint instead (DAgger: its states, the expert's labels), mixed with the
-expert by --expert-prob.  With --fields M > 1 the states come from fair-coverage episodes with the
-primal-dual loop running, labelled by the clairvoyant CVT on phi_lambda (still single-field
-coverage, of the field the robots actually see).  One shard per environment, written
+Every sampled state stores, for each robot, what that robot perceives (the 4-channel input, 6 with
+sensing.fine_map_px > 0), the communication graph and the clairvoyant CVT action (the label).  With
+--policy CKPT the robots are driven by that LPAC checkpoint instead (DAgger: its states, the expert's
+labels), mixed with the expert by --expert-prob; a 4-channel CKPT under a fine_map_px config drives
+as itself (widened with zero weights on the new channels, robot_node/lpac.widen_to).  With
+--fields M > 1 the states come from fair-coverage episodes with the primal-dual loop running,
+labelled by the clairvoyant CVT on phi_lambda (still single-field coverage, of the field the robots
+actually see).  One shard per environment, written
 atomically as it arrives: a rerun resumes.  Environments run on scripts/executor.py (local
 processes, or a Dask cluster with --scheduler tcp://HOST:PORT).
 
@@ -104,7 +106,7 @@ def generate_env(job) -> dict:
     policy = None
     if policy_file is not None:
         from robot_node.lpac import LpacPolicy
-        policy = LpacPolicy.load(local_copy(policy_file), cfg)
+        policy = LpacPolicy.load(local_copy(policy_file), cfg, widen=True)
     keep, samples = record_steps(args), []
 
     def record(s: LabelledStep):

@@ -9,6 +9,11 @@ Shards of different swarm sizes mix: each batch holds graphs of one size (``Grap
 
     python scripts/train.py --data data/lpac/bc --out runs/train_cpu --bf16 1
 Resumes from OUT/last.pt.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
+--init CKPT warm-starts from a checkpoint; a 4-channel one under a config with sensing.fine_map_px > 0
+is widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
+
+    python scripts/train.py --config config/lpac_multiscale.toml --init robot_node/models/lpac_cpu.pt \
+        --data data/lpac/multiscale --out runs/train_multiscale
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ import numpy as np
 import torch
 
 from robot_node.lpac import LpacPolicy
-from robot_node.perception import dihedral
+from robot_node.perception import dihedral, num_channels
 from world_sim.config import load_config
 
 PROFILES = {
@@ -48,7 +53,8 @@ class Args:
     seed: int = 0
     device: str = "cpu"
     bf16: int = 0                       # bf16 autocast (CPU AVX512-BF16 or GPU)
-    init: str | None = None             # warm start from an LPAC checkpoint (keeps its normalisation)
+    init: str | None = None             # warm start from an LPAC checkpoint (keeps its normalisation; widened
+                                        # when 4-channel and the config has sensing.fine_map_px > 0)
     cosine: int = -1                    # cosine lr decay over the budget or the epochs; <0: profile
 
 
@@ -119,6 +125,15 @@ def load_shards(folders: str) -> Graphs:
     return Graphs(shards)
 
 
+def check_channels(data: Graphs, cfg) -> None:
+    """The shards' inputs have the channels the config's network takes (sensing.fine_map_px)."""
+    want = num_channels(cfg)
+    have = sorted({int(g["inputs"].shape[2]) for g in data.groups})
+    if have != [want]:
+        raise SystemExit(f"the shards' inputs have {have} channels, the config's network takes {want} "
+                         f"(sensing.fine_map_px = {cfg.sensing.fine_map_px}): generate them with the same --config")
+
+
 def main():
     args = parse_args()
     torch.manual_seed(args.seed)
@@ -130,13 +145,14 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(args.config)
     data = load_shards(args.data)
+    check_channels(data, cfg)
     envs = np.unique(data.env)
     rng = np.random.default_rng(args.seed)
     val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)
     val = np.isin(data.env, val_envs)
     train_idx, val_idx = np.flatnonzero(~val), np.flatnonzero(val)
 
-    policy = LpacPolicy.load(args.init, cfg) if args.init else LpacPolicy.new(cfg)
+    policy = LpacPolicy.load(args.init, cfg, widen=True) if args.init else LpacPolicy.new(cfg)
     net = policy.net.to(args.device)
     if not args.init:
         acts = np.concatenate([data.get("actions", b).reshape(-1, 2) for b in data.batches(train_idx, len(data), None)])

@@ -4,9 +4,9 @@ import pytest
 import torch
 
 from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step, pack_delayed,
-                             retain_freed_memory, shift_operator, staged_forward, unpack_delayed)
-from robot_node.perception import (MapChannelCache, area_downsample, dihedral, neighbour_channels, perception_input,
-                                   swarm_inputs)
+                             retain_freed_memory, shift_operator, staged_forward, unpack_delayed, widen_to)
+from robot_node.perception import (MapChannelCache, area_downsample, dihedral, neighbour_channels, num_channels,
+                                   perception_input, swarm_inputs)
 from robot_node.registry import DEFAULT_MODEL
 from world_sim.config import Config
 from world_sim.sensing import ObservationMaps, position_to_pixel, sense
@@ -152,6 +152,17 @@ def test_perception_channels():
     ch = neighbour_channels(np.array([[50.0, 0.0]]), 256.0, 32)
     r, c = np.argwhere(ch[0] != 0)[0]
     assert (r, c) == (16, int((50 / 256 + 1) * 16))
+    # Channels 4-5 (fine_map_px 64): channels 0-1 of the centred 64 px crop, 2 px per CNN pixel.
+    fine = perception_input(maps, pos, np.array([[60.5, 300.5]]), np.array([2.0, 2.0]),
+                            cfg.replace(**{"sensing.fine_map_px": 64}))
+    assert fine.shape == (6, 32, 32) and fine.dtype == np.float32
+    np.testing.assert_array_equal(fine[:4], perception_input(maps, pos, np.array([[60.5, 300.5]]), np.array([2.0, 2.0]),
+                                                             cfg))
+    crop, bnd = maps.crop(np.array([0.5, 0.5]), np.array([10, 300]), 64)
+    np.testing.assert_allclose(fine[4], area_downsample(crop, 32) * 512 ** 2, rtol=1e-5)
+    np.testing.assert_array_equal(fine[5], area_downsample(bnd, 32))
+    assert fine[5][:, :11].min() == 1.0 and fine[5][:, 11:].max() == 0      # 22 px of outside = 11 CNN pixels
+    assert fine[4].max() > 0 and fine[4][:, :11].max() == 0
 
 
 def numpy_block_mean(image, out_px):
@@ -181,19 +192,22 @@ def reference_input(maps, position_m, neighbours_m, lam, cfg):
     """The definition of a robot's input: the crops of ObservationMaps.crop, numpy's block mean."""
     w = lam / lam.sum()
     pixel = position_to_pixel(position_m, cfg.world.resolution_m_per_px, cfg.world.size_px)
-    imp, bnd = maps.crop(w, pixel, cfg.sensing.local_map_px)
-    out = np.empty((4, 32, 32), np.float32)
-    out[0] = numpy_block_mean(imp, 32) * cfg.world.size_m ** 2
-    out[1] = numpy_block_mean(bnd, 32)
-    out[2:] = neighbour_channels(neighbours_m - position_m, cfg.comm.comm_radius_m, 32)
+    out = np.empty((num_channels(cfg), 32, 32), np.float32)
+    for channels, size in (((0, 1), cfg.sensing.local_map_px), ((4, 5), cfg.sensing.fine_map_px)):
+        if size:
+            imp, bnd = maps.crop(w, pixel, size)
+            out[channels[0]] = numpy_block_mean(imp, 32) * cfg.world.size_m ** 2
+            out[channels[1]] = numpy_block_mean(bnd, 32)
+    out[2:4] = neighbour_channels(neighbours_m - position_m, cfg.comm.comm_radius_m, 32)
     return out
 
 
-def test_swarm_inputs_equal_each_robots_own_input_bit_for_bit_step_after_step():
+@pytest.mark.parametrize("fine_map_px", [0, 32, 64])
+def test_swarm_inputs_equal_each_robots_own_input_bit_for_bit_step_after_step(fine_map_px):
     """The batched inputs (cached map channels, one deposit of every neighbour) are each robot's own
     ``perception_input`` (the robot node's), and the definition, while robots move or stay, maps
-    change under a robot that stays, and the weights change."""
-    cfg = Config().replace(**{"world.size_m": 512.0})
+    change under a robot that stays, and the weights change; with a fine crop or without."""
+    cfg = Config().replace(**{"world.size_m": 512.0, "sensing.fine_map_px": fine_map_px})
     rng = np.random.default_rng(4)
     fields = (rng.random((2, 512, 512)) / 512 ** 2).astype(np.float32)
     n = 6
@@ -216,7 +230,9 @@ def test_swarm_inputs_equal_each_robots_own_input_bit_for_bit_step_after_step():
                                                      for i in range(n)]))
         np.testing.assert_array_equal(swarm_inputs(maps, pos, adj, lam, cfg), own)
         np.testing.assert_array_equal(swarm_inputs(maps, pos, adj, lam, cfg, cache), own)
-    assert own[0, 1].max() > 0 and own[:, 2:].any()
+    assert own[0, 1].max() > 0 and own[:, 2:4].any() and own.shape[1] == (6 if fine_map_px else 4)
+    if fine_map_px:
+        assert own[0, 5].max() > 0 and own[:, 4].any()       # the corner robot's fine crop reaches out of the world
     # A robot that stays reuses its channels until its maps take an observation.
     w, pixel = lam / lam.sum(), position_to_pixel(pos[3], 1.0, 512)
     kept = cache.channels(3, maps[3], w, pixel, cfg)
@@ -238,11 +254,15 @@ def test_retain_freed_memory_applies_on_glibc():
 
 def test_dihedral_augmentation_turns_maps_vectors_and_actions_together():
     offset, action = np.array([[40.0, -90.0]]), torch.tensor([[0.3, -0.8]])
-    x = torch.zeros(4, 32, 32)
+    x = torch.zeros(6, 32, 32)
     x[0, 2, 25] = 1.0                                              # a blob east-ish, north row 2
-    x[2:] = torch.from_numpy(neighbour_channels(offset, 256.0, 32))
+    x[2:4] = torch.from_numpy(neighbour_channels(offset, 256.0, 32))
+    x[4, 7, 30], x[5, 1, 3] = 2.0, 1.0                              # the fine crop's maps
     for k in range(8):
         xk, ak = dihedral(x, action, k)
+        torch.testing.assert_close(dihedral(x[:4], action, k)[0], xk[:4])    # the paper's channels alone: the same
+        torch.testing.assert_close(xk[4], dihedral(x[[4, 4, 2, 3]], action, k)[0][0])   # maps move as channel 0
+        torch.testing.assert_close(xk[5], dihedral(x[[5, 5, 2, 3]], action, k)[0][0])
         m = np.eye(2)
         if k & 1:
             m = np.diag([-1.0, 1.0]) @ m
@@ -253,7 +273,7 @@ def test_dihedral_augmentation_turns_maps_vectors_and_actions_together():
         np.testing.assert_allclose(ak.numpy(), action.numpy() @ m.T, atol=1e-6)
         expect = neighbour_channels(offset @ m.T, 256.0, 32)
         # Same vector values, at the transformed pixel (up to the half-pixel grid offset).
-        np.testing.assert_allclose(np.sort(xk[2:].numpy().reshape(2, -1).sum(1)), np.sort(expect.reshape(2, -1).sum(1)),
+        np.testing.assert_allclose(np.sort(xk[2:4].numpy().reshape(2, -1).sum(1)), np.sort(expect.reshape(2, -1).sum(1)),
                                    atol=1e-6)
         assert np.abs(np.argwhere(xk[2].numpy() != 0) - np.argwhere(expect[0] != 0)).max() <= 1
     # Mirroring twice is the identity.
@@ -264,8 +284,86 @@ def test_dihedral_augmentation_turns_maps_vectors_and_actions_together():
 
 @pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="shipped model not trained yet")
 def test_shipped_model_loads():
+    """It predates sensing.fine_map_px (not in its stored keys): it loads as built with the default, 0;
+    a fine_map_px config refuses it, naming the key, unless asked to widen it."""
     policy = LpacPolicy.load(DEFAULT_MODEL, Config())
     assert "val_loss" in policy.meta
+    assert "sensing.fine_map_px" not in torch.load(DEFAULT_MODEL, weights_only=True)["keys"]
+    multiscale = Config().replace(**{"sensing.fine_map_px": 32})
+    with pytest.raises(CheckpointError, match="sensing.fine_map_px: checkpoint 0 vs config 32"):
+        LpacPolicy.load(DEFAULT_MODEL, multiscale)
+    widened = LpacPolicy.load(DEFAULT_MODEL, multiscale, widen=True)
+    assert widened.net.in_channels == 6 and widened.meta["widened_from_channels"] == 4
+
+
+def test_a_key_missing_from_a_checkpoint_reads_as_its_default(tmp_path):
+    cfg = Config()
+    LpacPolicy.new(cfg).save(tmp_path / "m.pt")
+    payload = torch.load(tmp_path / "m.pt", weights_only=True)
+    del payload["keys"]["sensing.fine_map_px"]                   # as saved before the key existed
+    torch.save(payload, tmp_path / "old.pt")
+    LpacPolicy.load(tmp_path / "old.pt", cfg)
+    with pytest.raises(CheckpointError, match="sensing.fine_map_px: checkpoint 0 vs config 64"):
+        LpacPolicy.load(tmp_path / "old.pt", cfg.replace(**{"sensing.fine_map_px": 64}))
+
+
+def randomised_policy(cfg, seed):
+    """Random weights and BatchNorm statistics (a fresh network's are the identity)."""
+    torch.manual_seed(seed)
+    policy = LpacPolicy.new(cfg)
+    with torch.no_grad():
+        for bn in policy.net.perception.convs:
+            if isinstance(bn, torch.nn.BatchNorm2d):
+                bn.running_mean.normal_()
+                bn.running_var.uniform_(0.2, 3.0)
+        policy.net.action_std.fill_(0.3)
+    return policy
+
+
+def test_widened_network_acts_as_the_original_bit_for_bit(tmp_path):
+    """widen_to: zero first-conv weights on the fine channels, everything else copied, so the actions
+    equal the 4-channel network's, whatever the fine channels hold (batched, staged, delayed, training
+    mode); saved, it loads for the fine_map_px config and its training moves the new weights."""
+    cfg = Config().replace(**{"world.size_m": 512.0})
+    multiscale = cfg.replace(**{"sensing.fine_map_px": 32})
+    paper = randomised_policy(cfg, 7)
+    wide = widen_to(paper, multiscale)
+    w = wide.net.perception.convs[0].weight
+    assert w.shape[1] == 6 and (w[:, 4:] == 0).all() and torch.equal(w[:, :4], paper.net.perception.convs[0].weight)
+    rng = np.random.default_rng(8)
+    x6 = rng.normal(size=(9, 6, 32, 32)).astype(np.float32) * 3.0          # fine channels far from zero
+    x4, adj = x6[:, :4].copy(), random_graph(rng, 9, p=0.5)
+    np.testing.assert_array_equal(wide.act_batched(x6, adj), paper.act_batched(x4, adj))
+    np.testing.assert_array_equal(wide.act_staged(x6, adj), paper.act_staged(x4, adj))
+    np.testing.assert_array_equal(wide.act_delayed(x6, adj)[0], paper.act_delayed(x4, adj)[0])
+    wide.net.train(), paper.net.train()
+    a = torch.from_numpy(adj)[None]
+    out6 = wide.net(torch.from_numpy(x6)[None], a)
+    assert torch.equal(out6, paper.net(torch.from_numpy(x4)[None], a))      # unfolded BatchNorm, batch statistics
+    out6.square().mean().backward()
+    assert w.grad[:, 4:].abs().sum() > 0                                    # training reaches the new channels
+    wide.net.eval(), paper.net.eval()
+    wide.save(tmp_path / "wide.pt")
+    loaded = LpacPolicy.load(tmp_path / "wide.pt", multiscale)
+    np.testing.assert_array_equal(loaded.act_batched(x6, adj), paper.act_batched(x4, adj))
+    with pytest.raises(CheckpointError, match="sensing.fine_map_px: checkpoint 32 vs config 0"):
+        LpacPolicy.load(tmp_path / "wide.pt", cfg)
+    with pytest.raises(CheckpointError, match="from 32 to 32"):
+        widen_to(wide, multiscale)
+    with pytest.raises(CheckpointError, match="model.gnn_hidden_dim: model 512 vs config 64"):
+        widen_to(paper, multiscale.replace(**{"model.gnn_hidden_dim": 64}))
+
+
+@pytest.mark.parametrize("n", [1, 7])
+def test_staged_equals_batched_with_the_fine_channels(n):
+    cfg = Config().replace(**{"sensing.fine_map_px": 32})
+    net = randomised_policy(cfg, n).net
+    rng = np.random.default_rng(n)
+    x = torch.from_numpy(rng.normal(size=(n, 6, 32, 32)).astype(np.float32))
+    adj = random_graph(rng, n)
+    with torch.no_grad():
+        torch.testing.assert_close(staged_forward(net, x, adj), net(x[None], torch.from_numpy(adj)[None])[0],
+                                   atol=1e-5, rtol=1e-5)
 
 
 def test_loading_flushes_subnormal_weights(tmp_path):
@@ -319,6 +417,12 @@ def test_eval_perception_folds_batchnorm_and_follows_weight_changes():
     changed, unfolded = folded_and_unfolded()
     assert (changed - folded).abs().max() > 1e-3
     torch.testing.assert_close(changed, unfolded, atol=1e-5, rtol=1e-5)
+    net.train()
+    net.perception(x * 2.0 + 1.0)                      # a training-mode forward moves the running statistics
+    net.eval()
+    moved, unfolded = folded_and_unfolded()
+    assert (moved - changed).abs().max() > 1e-3
+    torch.testing.assert_close(moved, unfolded, atol=1e-5, rtol=1e-5)
     net.load_state_dict(randomised_net().state_dict())
     loaded, unfolded = folded_and_unfolded()
     assert (loaded - changed).abs().max() > 1e-3

@@ -320,6 +320,31 @@ def test_lpac_cores_equal_the_staged_network_and_subscribe_within_the_margin():
     assert of(sw.effects[0], rcore.Subscribe) == [rcore.Subscribe(1)]
 
 
+def test_lpac_cores_with_the_fine_crop_equal_the_batched_network_on_the_swarms_inputs():
+    """sensing.fine_map_px 32 (6 input channels): each core's traced input is the batched
+    ``swarm_inputs`` row of its own maps, bit for bit, and the decentralised actions (exact GNN rounds
+    over packets) equal the batched forward to 1e-5, step after step."""
+    from robot_node.perception import swarm_inputs
+    cfg = _cfg(**{"sensing.fine_map_px": 32})
+    policy = _policy(cfg)
+    assert policy.net.in_channels == 6
+    sw = Swarm(cfg, "lpac", policy)
+    sw.start()
+    pos = START.copy()
+    for step in range(3):
+        sw.world_step(step, pos)                                   # each core integrates its observation, acts
+        recs = [sw.traces(i)[step] for i in range(N)]
+        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 6, 16, 16)
+        adj = comm_adjacency(pos, cfg.comm.comm_radius_m)
+        own_maps = [sw.cores[i].maps for i in range(N)]
+        np.testing.assert_array_equal(inputs, swarm_inputs(own_maps, pos, adj, sw.lambdas, cfg))
+        assert inputs[:, 4].any() and (inputs[:, 4] != inputs[:, 0]).any()
+        v = np.array([sw.commands(i)[step] for i in range(N)])
+        np.testing.assert_allclose(v, policy.act_batched(inputs, adj), atol=1e-5, rtol=0)
+        assert np.abs(v).max() > 0.1                              # the robots move: new crops next step
+        pos = integrate(pos, v, cfg)
+
+
 def test_gnn_packet_timeout_goes_on_with_the_links_that_arrived():
     cfg, _, sw = _lpac_at_step_0(drop=lambda src, dst: (src, dst) == (1, 0))   # 1 -> 0 is lost
     c0 = sw.cores[0]

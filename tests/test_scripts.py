@@ -143,3 +143,37 @@ def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
     assert "epochs_done=1" in last[-1]
     policy = LpacPolicy.load(run_dir / "best.pt", load_config(TINY))
     assert policy.meta["swarm_sizes"] == [4, 6]
+
+
+def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint(tmp_path):
+    """sensing.fine_map_px > 0: a 4-channel checkpoint drives DAgger rollouts (widened, it acts as
+    itself) that record 6-channel inputs, warm-starts training, and the trained model evaluates; the
+    4-channel model alone is refused by the evaluator, and data of the wrong channels by training."""
+    from robot_node.lpac import LpacPolicy
+    from world_sim.config import load_config
+
+    multiscale = tmp_path / "multiscale.toml"
+    multiscale.write_text(TINY.read_text().replace("cnn_map_px = 16\n", "cnn_map_px = 16\nfine_map_px = 32\n"))
+    paper = tmp_path / "paper.pt"
+    LpacPolicy.new(load_config(TINY)).save(paper)
+    data, run_dir = tmp_path / "data", tmp_path / "run"
+    gen = ["scripts/generate_dataset.py", "--config", str(multiscale), "--out", str(data), "--envs", "2", "--robots",
+           "4", "--fields", "1", "--gaussians", "2", "--steps", "6", "--sample-every", "3", "--workers", "1",
+           "--policy", str(paper), "--expert-prob", "0.5"]
+    assert run(*gen)[-1].startswith("envs_written=2")
+    with np.load(data / "shard_00000.npz") as shard:
+        assert shard["inputs"].shape == (2, 4, 6, 16, 16) and shard["inputs"][:, :, 4].any()
+    train = ["scripts/train.py", "--data", str(data), "--out", str(run_dir), "--max-minutes", "0", "--epochs", "1",
+             "--val-fraction", "0.5", "--threads", "1"]
+    assert "epochs_done=1" in run(*train, "--config", str(multiscale), "--init", str(paper))[-1]
+    trained = LpacPolicy.load(run_dir / "best.pt", load_config(multiscale))
+    assert trained.net.in_channels == 6 and trained.meta["args"]["init"] == str(paper)
+    evaluate = ["scripts/evaluate.py", "--config", str(multiscale), "--envs", "1", "--robots", "4", "--fields", "2",
+                "--steps", "4", "--controllers", "lpac,lpac_delayed", "--workers", "1"]
+    assert run(*evaluate, "--model", str(run_dir / "best.pt"), "--out", str(tmp_path / "eval"))[-1].startswith("envs=1")
+    refused = subprocess.run([sys.executable, *evaluate, "--model", str(paper), "--out", str(tmp_path / "e2")],
+                             cwd=ROOT, capture_output=True, text=True)
+    assert refused.returncode != 0 and "sensing.fine_map_px: checkpoint 0 vs config 32" in refused.stderr
+    wrong = subprocess.run([sys.executable, *train[:4], str(tmp_path / "r2"), *train[5:], "--config", str(TINY)],
+                           cwd=ROOT, capture_output=True, text=True)
+    assert wrong.returncode != 0 and "the shards' inputs have [6] channels, the config's network takes 4" in wrong.stderr

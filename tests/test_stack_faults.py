@@ -106,6 +106,7 @@ def test_gnn_with_10pct_packet_loss_finishes_with_the_links_that_arrived(tmp_pat
 
 def test_delayed_gnn_on_the_stack_equals_the_in_process_delayed_filter(tmp_path, small_config, random_model):
     from robot_node.lpac import LpacPolicy
+    from robot_node.perception import num_channels
     from world_sim.world import comm_adjacency
     steps = 10
     shm_before = _shm()
@@ -123,7 +124,7 @@ def test_delayed_gnn_on_the_stack_equals_the_in_process_delayed_filter(tmp_path,
         pos = np.array([r["pos"] for r in recs])
         adj = comm_adjacency(pos, cfg.comm.comm_radius_m)
         edges += int(adj.sum())
-        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, px, px)
+        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, num_channels(cfg), px, px)
         batched, previous = policy.act_delayed(inputs, adj, previous)
         np.testing.assert_allclose(np.array([r["action"] for r in recs]), batched, atol=1e-5, rtol=0,
                                    err_msg=f"step {t}")

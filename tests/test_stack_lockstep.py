@@ -100,6 +100,7 @@ def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
 def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_config):
     import torch
     from robot_node.lpac import LpacPolicy
+    from robot_node.perception import num_channels
     from world_sim.world import comm_adjacency
 
     cfg = load_config(small_config, {"robots.num_robots": N})
@@ -128,8 +129,8 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
         pos = positions[t]
         adj = comm_adjacency(pos, r_c)
         edges += int(adj.sum())
-        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, 4, cfg.sensing.cnn_map_px,
-                                                                          cfg.sensing.cnn_map_px)
+        px = cfg.sensing.cnn_map_px
+        inputs = np.array([r["input"] for r in recs], np.float32).reshape(N, num_channels(cfg), px, px)
         batched = policy.act_batched(inputs, adj)
         ros = np.array([r["action"] for r in recs])
         worst = max(worst, float(np.abs(ros - batched).max()))

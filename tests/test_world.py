@@ -34,11 +34,23 @@ def test_defaults_are_the_papers():
     ({"fields": {"sigma_min_m": 70.0}}, "'fields.sigma_min_m' (70.0) exceeds"),
     ({"sensing": {"local_map_px": 250}}, "'sensing.local_map_px' (250) must be a multiple"),
     ({"world": "big"}, "config section 'world' must be a table"),
+    ({"sensing": {"fine_map_px": -32}}, "'sensing.fine_map_px' must be >= 0, got -32"),
+    ({"sensing": {"fine_map_px": 48}}, "'sensing.fine_map_px' (48) must be 0 or a multiple of 'sensing.cnn_map_px' (32)"),
+    ({"sensing": {"fine_map_px": 512}}, "'sensing.fine_map_px' (512) must be 0 or a multiple"),
+    ({"sensing": {"fine_map_px": 15, "cnn_map_px": 5, "local_map_px": 250}}, "'sensing.fine_map_px' (15) must be"),
 ])
 def test_config_errors_name_key_and_value(data, message):
     with pytest.raises(ConfigError) as err:
         config_from_dict(data)
     assert message in str(err.value)
+
+
+def test_fine_map_is_off_by_default_and_the_multiscale_config_sets_it():
+    from pathlib import Path
+    assert Config().sensing.fine_map_px == 0                     # the paper's 4 channels
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "lpac_multiscale.toml")
+    assert cfg.sensing.fine_map_px == 32 and cfg.replace(**{"sensing.fine_map_px": 0}) == Config()
+    assert Config().replace(**{"sensing.fine_map_px": 256}).sensing.fine_map_px == 256   # the whole local map
 
 
 def test_toml_round_trip_and_overrides(tmp_path):

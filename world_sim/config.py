@@ -61,6 +61,9 @@ class SensingConfig:
     sensor_window_px: int = _f(64, "paper, Environment setup: 64 x 64 observation window", lo=2)
     local_map_px: int = _f(256, "paper, Perception: 256 x 256 local region", lo=2)
     cnn_map_px: int = _f(32, "paper, Perception: scaled down to 32 x 32", lo=1)
+    fine_map_px: int = _f(0, "choice (issue 19, beyond the paper): side of a full-resolution crop around the robot "
+                          "given to the CNN as two extra channels (importance, boundary), area-downsampled to "
+                          "cnn_map_px; 0 = the paper's 4 channels", lo=0)
 
 
 @dataclass(frozen=True)
@@ -275,6 +278,10 @@ def _check_cross(cfg: Config) -> None:
     bad = [i for i in cfg.runtime.external_robots if i >= cfg.robots.num_robots]
     if bad:
         raise ConfigError(f"config key 'runtime.external_robots' ({bad}) not in 0..{cfg.robots.num_robots - 1}")
+    if s.fine_map_px and (s.fine_map_px % s.cnn_map_px or s.fine_map_px > s.local_map_px or s.fine_map_px % 2):
+        raise ConfigError(f"config key 'sensing.fine_map_px' ({s.fine_map_px}) must be 0 or a multiple of "
+                          f"'sensing.cnn_map_px' ({s.cnn_map_px}) that is even (a robot-centred crop) and at most "
+                          f"'sensing.local_map_px' ({s.local_map_px})")
     if s.sensor_window_px % 2 or s.local_map_px % 2:
         raise ConfigError(f"config keys 'sensing.sensor_window_px' ({s.sensor_window_px}) and "
                           f"'sensing.local_map_px' ({s.local_map_px}) must be even (robot-centred windows)")

@@ -359,7 +359,7 @@ class RobotView:
     crop: np.ndarray            # (L, L) weighted importance around it (local_map_px)
     boundary: np.ndarray        # (L, L) boundary map around it
     neighbours: np.ndarray      # indices of its live in-range neighbours
-    cnn: np.ndarray | None      # (4, px, px) LPAC input, when a perception function was given
+    cnn: np.ndarray | None      # (C, px, px) LPAC input when a perception function was given (0-3 drawn)
 
 
 def replay_maps(scene: Scene, robot: int, step: int) -> ObservationMaps:
@@ -378,7 +378,7 @@ def replay_maps(scene: Scene, robot: int, step: int) -> ObservationMaps:
 
 
 def robot_view(scene: Scene, robot: int, step: int, perception=None) -> RobotView:
-    """``perception(maps, position_m, neighbour_positions_m, field_weights, cfg)`` -> (4, px, px), e.g.
+    """``perception(maps, position_m, neighbour_positions_m, field_weights, cfg)`` -> (C, px, px), e.g.
     robot_node.perception.perception_input; None leaves the CNN input out."""
     cfg, run = scene.cfg, scene.run
     maps = replay_maps(scene, robot, step)
