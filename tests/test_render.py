@@ -240,7 +240,7 @@ def test_run_episode_writes_world_and_animation_and_render_redraws_it(tmp_path):
     # redrawn by scripts/render.py: start and step 4, GIF of steps 0..4
     (out / "world.png").unlink()
     r = _script("scripts/render.py", str(out), "--step", "4", "--animate", "--format", "gif", "--no-progress")
-    assert r.stdout.split() == [f"steps=4", f"world={out / 'world.png'}", f"animation={out / 'episode.gif'}",
+    assert r.stdout.split() == ["steps=4", f"world={out / 'world.png'}", f"animation={out / 'episode.gif'}",
                                 "frames=5"]
     assert _gif(out / "episode.gif") == (_animation_size(), 5)
     _png(out / "world.png")

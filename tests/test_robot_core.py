@@ -6,7 +6,6 @@ others) and world_sim's messages are built here; time is passed in, so timeouts 
 import array
 
 import numpy as np
-import pytest
 import torch
 
 from coverage_interfaces.msg import Beacon, DualWeights, FieldObservation, GnnPacket, StepTick, WorldInfo

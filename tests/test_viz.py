@@ -7,7 +7,6 @@ run a probe subscribes to /viz/*; every OccupancyGrid and MarkerArray is well fo
 resolution, size, origin, values) and the robot markers of step t are the recorded positions of step t.
 """
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -111,7 +111,7 @@ def test_field_statistics_follow_the_config():
     x = np.arange(512) + 0.5
     for _ in range(40):
         f = generate_fields(cfg, rng)[0]
-        px, py = f.sum(0), f.sum(1)
+        px = f.sum(0)
         cx = (px * x).sum() / px.sum()
         centres.append(cx)
         # Away from the border the std of the truncated Gaussian is 0.986 sigma.
