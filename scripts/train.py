@@ -125,13 +125,16 @@ def load_shards(folders: str) -> Graphs:
     return Graphs(shards)
 
 
-def check_channels(data: Graphs, cfg) -> None:
-    """The shards' inputs have the channels the config's network takes (sensing.fine_map_px)."""
+def input_channels(data: Graphs, cfg) -> int:
+    """How many of the shards' input channels the config's network takes: all of them, or the
+    paper's 4 of 6-channel (multi-scale) shards, which come first (a 4-channel run on the same
+    data).  Anything else stops with a clear error."""
     want = num_channels(cfg)
     have = sorted({int(g["inputs"].shape[2]) for g in data.groups})
-    if have != [want]:
-        raise SystemExit(f"the shards' inputs have {have} channels, the config's network takes {want} "
-                         f"(sensing.fine_map_px = {cfg.sensing.fine_map_px}): generate them with the same --config")
+    if have == [want] or (cfg.sensing.fine_map_px == 0 and have == [want + 2]):
+        return want
+    raise SystemExit(f"the shards' inputs have {have} channels, the config's network takes {want} "
+                     f"(sensing.fine_map_px = {cfg.sensing.fine_map_px}): generate them with the same --config")
 
 
 def main():
@@ -145,7 +148,7 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(args.config)
     data = load_shards(args.data)
-    check_channels(data, cfg)
+    channels = input_channels(data, cfg)
     envs = np.unique(data.env)
     rng = np.random.default_rng(args.seed)
     val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)
@@ -170,7 +173,7 @@ def main():
         print(f"resumed from {last} at epoch {start_epoch}")
 
     def batch(idx, k=0):
-        x = torch.from_numpy(data.get("inputs", idx).astype(np.float32)).to(args.device)
+        x = torch.from_numpy(data.get("inputs", idx)[:, :, :channels].astype(np.float32)).to(args.device)
         y = torch.from_numpy(data.get("actions", idx)).to(args.device)
         a = torch.from_numpy(data.get("adjacency", idx).astype(bool)).to(args.device)
         if k:

@@ -174,6 +174,13 @@ def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint
     refused = subprocess.run([sys.executable, *evaluate, "--model", str(paper), "--out", str(tmp_path / "e2")],
                              cwd=ROOT, capture_output=True, text=True)
     assert refused.returncode != 0 and "sensing.fine_map_px: checkpoint 0 vs config 32" in refused.stderr
-    wrong = subprocess.run([sys.executable, *train[:4], str(tmp_path / "r2"), *train[5:], "--config", str(TINY)],
-                           cwd=ROOT, capture_output=True, text=True)
-    assert wrong.returncode != 0 and "the shards' inputs have [6] channels, the config's network takes 4" in wrong.stderr
+    # A 4-channel run on the same 6-channel data takes the paper's channels 0-3 (the same remedy-2 data)...
+    four = run(*train[:4], str(tmp_path / "r4"), *train[5:], "--config", str(TINY), "--init", str(paper))
+    assert "epochs_done=1" in four[-1]
+    assert LpacPolicy.load(tmp_path / "r4" / "best.pt", load_config(TINY)).net.in_channels == 4
+    # ... but 4-channel data cannot feed a 6-channel network.
+    data4 = tmp_path / "data4"
+    assert run(*gen[:2], str(TINY), gen[3], str(data4), *gen[5:], "--envs", "1")[-1].startswith("envs_written=1")
+    wrong = subprocess.run([sys.executable, *train[:2], str(data4), train[3], str(tmp_path / "r6"), *train[5:],
+                            "--config", str(multiscale)], cwd=ROOT, capture_output=True, text=True)
+    assert wrong.returncode != 0 and "the shards' inputs have [4] channels, the config's network takes 6" in wrong.stderr
