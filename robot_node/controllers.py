@@ -211,31 +211,32 @@ def _window_centroid(maps: ObservationMaps, field_weights: np.ndarray, origin: n
     return np.array([cx + (int(origin[0]) + c0), cy + (int(origin[1]) + r0)]), False
 
 
-def decentralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
+def _decentralized_view(view: SwarmView, cfg: Config):
+    """Every robot's D-CVT goal from its own maps and in-range neighbours, and whether its window cell is empty."""
     p = view.positions_m
     return _decentralized_batch(view.robot_maps, p, [p[view.adjacency[i]] for i in range(len(p))],
-                                view.field_weights, cfg)[0]
+                                view.field_weights, cfg)
+
+
+def decentralized_goals(view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
+    return _decentralized_view(view, cfg)[0]
 
 
 def empty_cells(name: str, view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:
     """Which robots' cells have no mass on the map the named controller reads (N,) bool."""
-    if name in ("clairvoyant", "sfcc"):
-        if name == "sfcc":        # sfcc's weights are not lambda; a cell is empty when no field has mass in it
-            prefix = _team_prefix(workspace, "team_fields", view.team_maps, None)
-            mass = cell_moments(prefix, to_pixel_units(view.positions_m, cfg.world.resolution_m_per_px),
-                                view.intervals).mass.sum(axis=0)
-        else:
-            mass = view.field_weights @ view.true_masses
-        return ~(mass > 0)
-    if name == "ccvt":
-        prefix = _team_prefix(workspace, "team_weighted", view.team_maps, view.field_weights)
-        return ~(cell_moments(prefix, to_pixel_units(view.positions_m, cfg.world.resolution_m_per_px),
-                              view.intervals).mass[0] > 0)
     if name == "dcvt":
-        p = view.positions_m
-        return _decentralized_batch(view.robot_maps, p, [p[view.adjacency[i]] for i in range(len(p))],
-                                    view.field_weights, cfg)[1]
-    raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+        return _decentralized_view(view, cfg)[1]
+    if name == "clairvoyant":
+        mass = view.field_weights @ view.true_masses
+    elif name in ("ccvt", "sfcc"):
+        # sfcc's weights are all positive: a cell is empty when no observed field has mass in it
+        key, weights = ("team_weighted", view.field_weights) if name == "ccvt" else ("team_fields", None)
+        prefix = _team_prefix(workspace, key, view.team_maps, weights)
+        mass = cell_moments(prefix, to_pixel_units(view.positions_m, cfg.world.resolution_m_per_px),
+                            view.intervals).mass.sum(axis=0)
+    else:
+        raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+    return ~(mass > 0)
 
 
 def cvt_velocities(name: str, view: SwarmView, cfg: Config, workspace: dict | None = None) -> np.ndarray:

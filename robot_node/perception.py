@@ -95,15 +95,21 @@ def neighbour_channels(offsets_m: np.ndarray, comm_radius_m: float, out_px: int)
     return swarm_neighbour_channels(offsets, np.zeros(len(offsets), np.int64), 1, comm_radius_m, out_px)[0]
 
 
+def neighbour_pixels(offsets_m: np.ndarray, comm_radius_m: float, out_px: int):
+    """Offsets scaled by r_c (K, 2), in [-1, 1], and the (col, row) pixel of the +-r_c grid each
+    one lands on (K, 2)."""
+    d = np.reshape(np.asarray(offsets_m, np.float64), (-1, 2)) / comm_radius_m
+    return d, np.clip(np.floor((d + 1.0) * (out_px / 2.0)).astype(np.int64), 0, out_px - 1)
+
+
 def swarm_neighbour_channels(offsets_m: np.ndarray, owners: np.ndarray, num_robots: int, comm_radius_m: float,
                              out_px: int) -> np.ndarray:
     """Channels 2-3 of every robot (N, 2, px, px): offset k is robot owners[k]'s neighbour.  One
     ``np.add.at`` adds, pixel by pixel, in the order of the offsets: per robot in the order of
     its own list, as ``neighbour_channels`` does."""
     img = np.zeros((num_robots, 2, out_px, out_px), np.float32)
-    d = np.reshape(np.asarray(offsets_m, np.float64), (-1, 2)) / comm_radius_m   # in [-1, 1]
+    d, idx = neighbour_pixels(offsets_m, comm_radius_m, out_px)
     if len(d):
-        idx = np.clip(np.floor((d + 1.0) * (out_px / 2.0)).astype(np.int64), 0, out_px - 1)
         np.add.at(img[:, 0], (owners, idx[:, 1], idx[:, 0]), d[:, 0])
         np.add.at(img[:, 1], (owners, idx[:, 1], idx[:, 0]), d[:, 1])
     return img

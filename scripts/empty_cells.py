@@ -23,12 +23,11 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worker process
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from scripts.executor import ExecutorError, interrupted, local_copy, make_executor, share_file  # noqa: E402
+from scripts.executor import ExecutorError, local_copy, make_executor, run_writing, share_file  # noqa: E402
 from world_sim.atomic_file import folder_problem  # noqa: E402
 from world_sim.config import ConfigError, load_config  # noqa: E402
 
@@ -122,36 +121,38 @@ def jobs_of(args):
                     yield robots, env, controller, rule
 
 
-def summarise(args, out: Path) -> list[dict]:
+def load_results(args, out: Path) -> dict:
+    """{(robots, controller, rule): [episode of env 0, 1, ...]}, read once, in the order of ``jobs_of``."""
+    res: dict = {}
+    for robots, env, controller, rule in jobs_of(args):
+        res.setdefault((robots, controller, rule), []).append(dict(np.load(job_path(out, robots, env, controller, rule))))
+    return res
+
+
+def summarise(res: dict) -> list[dict]:
     rows = []
-    for robots in args.robots:
-        for controller in args.controllers:
-            envs = range(args.lpac_envs if controller == "lpac" else args.envs)
-            if not len(envs):
-                continue
-            rules = ("stay",) if controller == "lpac" else RULES
-            res = {r: [dict(np.load(job_path(out, robots, e, controller, r))) for e in envs] for r in rules}
-            for rule in rules:
-                final = np.array([d["max_cost"][-1] for d in res[rule]])
-                mean_t = np.array([d["max_cost"].mean() for d in res[rule]])
-                share = np.stack([d["empty_share"] for d in res[rule]])          # (envs, S)
-                row = {"robots": robots, "controller": controller, "rule": rule, "envs": len(envs),
-                       "final_max_cost": float(final.mean()), "time_avg_max_cost": float(mean_t.mean())}
-                if rule != "stay":
-                    stay = np.array([d["max_cost"][-1] for d in res["stay"]])
-                    stay_t = np.array([d["max_cost"].mean() for d in res["stay"]])
-                    row |= {"final_ratio_to_stay": float((final / stay).mean()),
-                            "time_avg_ratio_to_stay": float((mean_t / stay_t).mean()),
-                            "final_better_envs": int((final < stay).sum())}
-                row["empty_share_all"] = float(share.mean())
-                for lo, hi in BANDS:
-                    if lo < share.shape[1]:
-                        row[f"empty_share_{lo}_{hi}"] = float(share[:, lo:hi].mean())
-                rows.append(row)
+    for (robots, controller, rule), episodes in res.items():
+        final = np.array([d["max_cost"][-1] for d in episodes])
+        mean_t = np.array([d["max_cost"].mean() for d in episodes])
+        share = np.stack([d["empty_share"] for d in episodes])          # (envs, S)
+        row = {"robots": robots, "controller": controller, "rule": rule, "envs": len(episodes),
+               "final_max_cost": float(final.mean()), "time_avg_max_cost": float(mean_t.mean())}
+        if rule != "stay":
+            stay = res[(robots, controller, "stay")]
+            stay_final = np.array([d["max_cost"][-1] for d in stay])
+            stay_t = np.array([d["max_cost"].mean() for d in stay])
+            row |= {"final_ratio_to_stay": float((final / stay_final).mean()),
+                    "time_avg_ratio_to_stay": float((mean_t / stay_t).mean()),
+                    "final_better_envs": int((final < stay_final).sum())}
+        row["empty_share_all"] = float(share.mean())
+        for lo, hi in BANDS:
+            if lo < share.shape[1]:
+                row[f"empty_share_{lo}_{hi}"] = float(share[:, lo:hi].mean())
+        rows.append(row)
     return rows
 
 
-def write_outputs(args, out: Path, rows: list[dict]):
+def write_outputs(args, out: Path, res: dict, rows: list[dict], dt_s: float):
     from scripts.evaluate import write_table
     table = write_table(rows, out / "empty_cells.md", out / "empty_cells.csv")
     import matplotlib
@@ -160,13 +161,12 @@ def write_outputs(args, out: Path, rows: list[dict]):
     fig, axes = plt.subplots(1, len(args.robots), figsize=(6 * len(args.robots), 4), squeeze=False)
     for ax, robots in zip(axes[0], args.robots):
         for controller in args.controllers:
-            envs = range(args.lpac_envs if controller == "lpac" else args.envs)
-            if not len(envs):
+            episodes = res.get((robots, controller, "stay"))
+            if not episodes:
                 continue
-            share = np.stack([np.load(job_path(out, robots, e, controller, "stay"))["empty_share"] for e in envs])
+            share = np.stack([d["empty_share"] for d in episodes])
             label = "lpac (clairvoyant labels)" if controller == "lpac" else controller
-            ax.plot(np.arange(share.shape[1]) * load_config(args.config).dynamics.dt_s, 100 * share.mean(0),
-                    label=f"{label} ({len(envs)} envs)")
+            ax.plot(np.arange(share.shape[1]) * dt_s, 100 * share.mean(0), label=f"{label} ({len(episodes)} envs)")
         ax.set(title=f"{robots} robots, {args.fields} fields, fair, rule 'stay'", xlabel="time (s)",
                ylabel="robots with an empty cell (%)")
         ax.legend(fontsize=8)
@@ -187,23 +187,18 @@ def main(argv=None):
     (out / "results").mkdir(parents=True, exist_ok=True)
     todo = [j for j in jobs_of(args) if not job_path(out, *j).exists()]
     from scripts.evaluate import write_result
-    from tqdm import tqdm
     base = cfg.to_dict()
     try:
         with make_executor(args.workers) as ex:
             model = share_file(ex, args.model) if args.model and "lpac" in args.controllers else None
             jobs = [(r, e, c, rule, base, model) for r, e, c, rule in todo]
-            done = 0
-            try:
-                for job, result in tqdm(ex.run(run_job, jobs), total=len(jobs), desc="episodes", file=sys.stderr):
-                    write_result(job_path(out, *job[:4]), result)
-                    done += 1
-            except KeyboardInterrupt:
-                raise interrupted(done, len(jobs)) from None
+            run_writing(ex, run_job, jobs, lambda job, result: write_result(job_path(out, *job[:4]), result),
+                        "episodes")
     except ExecutorError as exc:
         raise SystemExit(f"error: {exc}") from None
-    rows = summarise(args, out)
-    print(write_outputs(args, out, rows))
+    res = load_results(args, out)
+    rows = summarise(res)
+    print(write_outputs(args, out, res, rows, cfg.dynamics.dt_s))
     head = {f"{r['controller']}_n{r['robots']}_final_ratio": r["final_ratio_to_stay"] for r in rows
             if "final_ratio_to_stay" in r}
     clair = [r for r in rows if r["controller"] == "clairvoyant" and r["rule"] == "stay"]

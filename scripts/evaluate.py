@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
-from scripts.executor import (ExecutorError, check_scheduler, interrupted, local_copy, make_executor,
+from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
                               share_file)  # noqa: E402
 from world_sim.config import ConfigError, read_toml  # noqa: E402
 
@@ -191,7 +191,6 @@ def plot_constrained(rows, controllers, out: Path):
 
 
 def main():
-    from tqdm import tqdm
     args = build_parser().parse_args()
     controllers = [c for c in args.controllers.split(",") if c]
     unknown = [c for c in controllers if c not in CONTROLLER_NAMES]
@@ -225,13 +224,8 @@ def main():
     with executor as ex:
         model = share_file(ex, model_file) if any(j[2].startswith("lpac") for j in todo) else None
         todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None) for a, e, c, mu in todo]
-        done = 0
-        try:
-            for (_, e, c, mu, _, _), result in tqdm(ex.run(job_fn, todo), total=len(todo), desc="episodes"):
-                write_result(job_path(out, e, c, mu), result)
-                done += 1
-        except KeyboardInterrupt:
-            raise interrupted(done, len(todo)) from None
+        run_writing(ex, job_fn, todo, lambda job, result: write_result(job_path(out, *job[1:4]), result),
+                    "episodes")
     wall = time.time() - t0
     ran = len(todo)
     from world_sim.config import load_config

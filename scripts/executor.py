@@ -11,9 +11,10 @@ system; a file the jobs need (an LPAC checkpoint) travels once per worker with `
 is read back on the worker with ``local_copy``.  scripts/evaluate.py, scripts/generate_dataset.py
 and scripts/sweep.py run their jobs through this module.
 
-Ctrl-C stops the local workers and raises KeyboardInterrupt in the caller, which keeps what it
-has written (``interrupted``).  On Dask a job whose worker dies is run again on another one (the scheduler reschedules it), so
-a killed worker loses no job; a job that raises stops the run with that error, as locally.
+``run_writing`` is that loop with a progress bar; on Ctrl-C it stops the local workers and exits
+with one line and status 130, keeping what was written.  On Dask a job whose worker dies is run
+again on another one (the scheduler reschedules it), so a killed worker loses no job; a job that
+raises stops the run with that error, as locally.
 """
 from __future__ import annotations
 
@@ -129,11 +130,22 @@ class _Closing:
         self.ex.close()
 
 
-def interrupted(done: int, total: int) -> SystemExit:
-    """What a runner raises on Ctrl-C: one line, exit status 130, nothing lost."""
-    print(f"\ninterrupted: {done} of {total} jobs finished and kept; rerun the same command to resume",
-          file=sys.stderr)
-    return SystemExit(130)
+def run_writing(ex, fn: Callable, jobs: list, write: Callable, desc: str, unit: str = "it") -> int:
+    """Run ``jobs`` on ``ex`` and ``write(job, result)`` each as it finishes, under a tqdm bar;
+    returns how many were written.  Ctrl-C: one line, exit status 130, what was written kept."""
+    from tqdm import tqdm
+    done = 0
+    try:
+        with tqdm(total=len(jobs), desc=desc, unit=unit, file=sys.stderr) as bar:
+            for job, result in ex.run(fn, jobs):
+                write(job, result)
+                done += 1
+                bar.update(1)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {done} of {len(jobs)} jobs finished and kept; rerun the same command to resume",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+    return done
 
 
 def make_executor(workers: int, scheduler: str | None = None, connect_timeout_s: float = CONNECT_TIMEOUT_S):

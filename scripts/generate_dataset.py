@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
-from scripts.executor import (ExecutorError, check_scheduler, interrupted, local_copy, make_executor,  # noqa: E402
+from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,  # noqa: E402
                               share_file)
 from world_sim.config import ConfigError, config_from_dict, read_toml  # noqa: E402
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
@@ -129,7 +129,6 @@ def write_shard(path: Path, shard: dict) -> None:
 
 
 def main():
-    from tqdm import tqdm
     args = parse_args()
     tables = {} if args.config is None else read_toml(args.config)
     envs = range(args.first_env, args.first_env + args.envs)
@@ -143,13 +142,7 @@ def main():
     with executor as ex:
         policy = share_file(ex, args.policy) if args.policy and todo else None
         jobs = [(args, e, tables, policy) for e in todo]
-        done = 0
-        try:
-            for (_, e, _, _), shard in tqdm(ex.run(job_fn, jobs), total=len(jobs), desc="envs"):
-                write_shard(shard_path(args, e), shard)
-                done += 1
-        except KeyboardInterrupt:
-            raise interrupted(done, len(jobs)) from None
+        run_writing(ex, job_fn, jobs, lambda job, shard: write_shard(shard_path(args, job[1]), shard), "envs")
     written, skipped = len(todo), len(envs) - len(todo)
     shards = len(list(Path(args.out).glob("shard_*.npz")))
     print(f"envs_written={written} envs_skipped={skipped} shards={shards} out={args.out}")

@@ -23,15 +23,16 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
+from robot_node.perception import neighbour_pixels  # noqa: E402
 from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
+# The last four: degree, the dual's concentration and the neighbour grid, where 64 robots or 8 fields
+# may leave the states the policy was trained on (issue 19's diagnosis).
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
            "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac",
            "cosine_goal_within_pixel", "cosine_goal_beyond_pixel", "degree_mean", "degree_p90", "lambda_max",
            "neighbour_shared_pixel_frac"]
-# Swarm sizes' degree ranges and the dual's concentration: where 64 robots or 8 fields leave the
-# states the policy was trained on (issue 19's diagnosis).
 
 
 def build_parser():
@@ -86,10 +87,9 @@ def shared_pixel_frac(view, comm_radius_m: float, out_px: int) -> float:
     another neighbour too (their offsets add there, so the CNN cannot tell them apart)."""
     shared = total = 0
     for i in range(len(view.positions_m)):
-        d = (view.positions_m[view.adjacency[i]] - view.positions_m[i]) / comm_radius_m
+        d, idx = neighbour_pixels(view.positions_m[view.adjacency[i]] - view.positions_m[i], comm_radius_m, out_px)
         if len(d) == 0:
             continue
-        idx = np.clip(np.floor((d + 1.0) * (out_px / 2.0)).astype(np.int64), 0, out_px - 1)
         _, inverse, counts = np.unique(idx[:, 1] * out_px + idx[:, 0], return_inverse=True, return_counts=True)
         shared += int((counts[inverse] > 1).sum())
         total += len(d)

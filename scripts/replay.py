@@ -35,8 +35,7 @@ from collections import Counter
 from pathlib import Path
 
 from world_sim import bag as bagmod
-from world_sim.atomic_file import folder_problem
-from world_sim.atomic_file import write_json_atomic
+from world_sim.atomic_file import folder_problem, write_json_atomic
 from world_sim.config import ConfigError, config_from_dict
 from world_sim.recorder import EpisodeFiles, RecorderCore
 

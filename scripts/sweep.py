@@ -35,7 +35,7 @@ import numpy as np
 
 from robot_node.lpac import GENERALIZATION_KEYS  # noqa: E402
 from robot_node.registry import CONTROLLER_NAMES, DEFAULT_MODEL  # noqa: E402
-from scripts.executor import (ExecutorError, check_scheduler, interrupted, local_copy, make_executor,
+from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
                               share_file)  # noqa: E402
 from world_sim.atomic_file import folder_problem  # noqa: E402
 from world_sim.config import Config, ConfigError, config_from_flat, dump_toml, flatten, load_config  # noqa: E402
@@ -318,7 +318,6 @@ def parse(argv=None):
 
 # -- the run --------------------------------------------------------------------------------------
 def main(argv=None):
-    from tqdm import tqdm
     from scripts.sweep_report import write_report
     try:
         args, experiments, out, model = parse(argv)
@@ -354,15 +353,12 @@ def main(argv=None):
                      "may_differ": sorted(jobs[k]["may_differ"]), "model": shared if is_lpac(k.controller) else None}
                     for k in todo]
             keys = {id(w): k for w, k in zip(work, todo)}      # the keys stay here: workers get plain data
-            try:
-                with tqdm(total=len(work), desc="episodes", unit="job", file=sys.stderr) as bar:
-                    for job, result in ex.run(job_fn, work):
-                        key = keys[id(job)]
-                        write_result(key.path(out), key, result)
-                        ran += 1
-                        bar.update(1)
-            except KeyboardInterrupt:
-                raise interrupted(ran, len(work)) from None
+
+            def write(job, result):
+                key = keys[id(job)]
+                write_result(key.path(out), key, result)
+
+            ran = run_writing(ex, job_fn, work, write, "episodes", unit="job")
     wall = time.time() - t0
     out.mkdir(parents=True, exist_ok=True)
     for cfg_sha, cfg in {k.config_sha256: jobs[k]["cfg"] for k in jobs}.items():   # what each digest is

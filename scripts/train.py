@@ -217,13 +217,14 @@ def main():
                 for group in opt.param_groups:
                     group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * min(done, 1.0)))
             idx = np.sort(batches[b])
-            loss = loss_of(*batch(idx, int(rng.integers(8)) if args.augment else 0))
+            x, a, y = batch(idx, int(rng.integers(8)) if args.augment else 0)
+            loss = loss_of(x, a, y)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             total += loss.item() * len(idx)
             seen += len(idx)
-            robots_seen += len(idx) * data.get("actions", idx[:1]).shape[1]
+            robots_seen += y.shape[0] * y.shape[1]
             bar.set_postfix(loss=f"{total / seen:.4f}")
             if args.max_minutes and time.time() - t0 > args.max_minutes * 60:
                 out_of_time = True
