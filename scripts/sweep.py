@@ -184,9 +184,28 @@ def load_experiment(path: Path, envs: int | None = None, steps: int | None = Non
 
 
 # -- jobs and their keys ---------------------------------------------------------------------------
+# The in-process episode never reads the ROS stack's [runtime] section.  Keys added after results
+# existed stay out of the digest while they hold the value that reproduces the earlier behaviour,
+# so adding an option does not invalidate finished episodes.  A new episode key goes here with
+# that value; a key whose default changes must not.
+STACK_ONLY_SECTIONS = ("runtime",)
+ADDED_KEYS_LEGACY_VALUE = {
+    "cvt.expert_empty_cell_rule": "stay",       # issue 19
+    "cvt.empty_cell_rule": "stay",              # issue 19
+    "sensing.fine_map_px": 0,                   # issue 19: multi-scale perception off
+}
+
+
+def digest_items(cfg: Config) -> dict:
+    """The config keys and values that can change an in-process episode."""
+    return {k: v for k, v in flatten(cfg).items()
+            if k.split(".", 1)[0] not in STACK_ONLY_SECTIONS
+            and not (k in ADDED_KEYS_LEGACY_VALUE and v == ADDED_KEYS_LEGACY_VALUE[k])}
+
+
 def config_digest(cfg: Config) -> str:
-    """SHA-256 of the whole config (every key, sorted): the setting part of a job's key."""
-    return hashlib.sha256(json.dumps(flatten(cfg), sort_keys=True).encode()).hexdigest()
+    """SHA-256 of the episode's config keys (sorted): the setting part of a job's key."""
+    return hashlib.sha256(json.dumps(digest_items(cfg), sort_keys=True).encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -327,7 +346,9 @@ def main(argv=None):
     from scripts.executor import sha256_file
     model_sha = sha256_file(model) if uses_lpac else ""
     jobs = expand(experiments, model_sha)
-    todo = sorted((k for k in jobs if not k.path(out).is_file()), key=lambda k: -job_cost(jobs[k]))
+    # seed by seed, so an interrupted sweep has every setting at the same number of environments;
+    # the longest job of a seed first, to keep the pool busy
+    todo = sorted((k for k in jobs if not k.path(out).is_file()), key=lambda k: (k.seed, -job_cost(jobs[k])))
     per_exp = {e.name: {k for s in e.settings for k in job_keys(e, s, model_sha).values()} for e in experiments}
     if args.list:
         for e in experiments:
