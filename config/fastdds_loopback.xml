@@ -13,8 +13,13 @@
     send socket to 127.0.0.1). User data travels on UDPv4 127.0.0.1 because
     defaultUnicastLocatorList names only that locator: with SHM data locators (that list
     removed) a 16-robot lockstep LPAC run here went 2.4-3.2 -> 1.4 steps/s;
-  - initial peer 127.0.0.1 with maxInitialPeersRange 128: unicast discovery probes this many
-    participant ports on 127.0.0.1 (the rmw's LOCALHOST value of 32 caps a domain at ~32 processes).
+  - initial peer 127.0.0.1 with maxInitialPeersRange 160: unicast discovery probes this many
+    participant ports on 127.0.0.1 (the rmw's LOCALHOST value of 32 caps a domain at ~32 processes);
+  - mutation_tries 160: a participant whose port is taken tries the next one this many times. Fast
+    DDS's default of 100 left the 102nd process of a domain alone (measured). Together they let 160
+    participants of one domain on this host discover each other; the launcher refuses more
+    (scripts/ros_env.py: profile_participant_limit). Past ~120 participants the ports reach into
+    the next domain's range, which the launcher then claims too.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -26,7 +31,7 @@
       <transport_descriptor>
         <transport_id>coverage_udp_loopback</transport_id>
         <type>UDPv4</type>
-        <maxInitialPeersRange>128</maxInitialPeersRange>
+        <maxInitialPeersRange>160</maxInitialPeersRange>
         <interfaceWhiteList>
           <address>127.0.0.1</address>
         </interfaceWhiteList>
@@ -55,6 +60,7 @@
               </udpv4>
             </locator>
           </initialPeersList>
+          <mutation_tries>160</mutation_tries>
         </builtin>
         <defaultUnicastLocatorList>
           <locator>

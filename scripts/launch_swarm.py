@@ -87,6 +87,27 @@ def environment() -> dict:
         raise LaunchError(f"refusing to start: {exc} (DDS would fall back to multicast on every interface)") from None
 
 
+def host_participants(r: Resolved) -> int:
+    """DDS participants this launch starts on this host: one per process, and the discovery server."""
+    return sum(p.netns is None for p in r.processes) + (r.spec.discovery == "server")
+
+
+def check_participants(r: Resolved, env: dict) -> None:
+    """Refuse a run with more participants than the DDS profile lets discover each other: past the
+    limit Fast DDS starts the extra processes alone, and the run would wait out its start timeout."""
+    profile = env.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
+    if r.spec.network == "lan" or not profile:      # a LAN profile is per host (scripts/swarm/lan.py)
+        return
+    try:
+        limit = ros_env.profile_participant_limit(profile)
+    except (OSError, ValueError) as exc:
+        raise LaunchError(f"refusing to start: the Fast DDS profile {profile} does not parse: {exc}") from None
+    n = host_participants(r)
+    if limit is not None and n > limit:
+        raise LaunchError(f"refusing to start: {n} DDS participants on this host, but the profile {profile} lets "
+                          f"at most {limit} discover each other (maxInitialPeersRange and mutation_tries + 1)")
+
+
 def lan_environments(r: Resolved, env: dict) -> dict:
     """--network lan: {netns or None (this host): the environment with that host's LAN profile}."""
     if r.spec.network != "lan":
@@ -291,8 +312,9 @@ def launch(spec: LaunchSpec) -> dict:
     t_launch = time.monotonic()
     r = resolve(spec)                          # every option and file, nothing touched yet
     env = environment()
+    check_participants(r, env)
     shm_before = shm.snapshot()
-    claim = domain.claim(env)
+    claim = domain.claim(env, host_participants(r))
     run = picture = None
     done = False
     try:

@@ -94,6 +94,39 @@ def _ports_free(domain_id: int) -> bool:
     return not any(_port_taken(port) for port in (base, base + 10))
 
 
+# Fast DDS's port mapping (RTPS 9.6.1.1): domain d's metatraffic unicast port of participant p is
+# 7400 + 250 d + 10 + 2 p, its user unicast port one more.  A participant whose port is taken tries
+# the next (p + 1) up to ``mutation_tries`` times (default 100), and discovery reaches the ports of
+# p < ``maxInitialPeersRange`` only.  Past either bound a participant hears nobody and nobody hears it:
+# measured here, the 102nd process of a domain was alone (docs/ros_stack.md, "Participants per host").
+PORT_BASE, DOMAIN_GAIN, PARTICIPANT_GAIN, METATRAFFIC_OFFSET, USER_OFFSET = 7400, 250, 2, 10, 11
+DEFAULT_MUTATION_TRIES = 100
+
+
+def profile_participant_limit(profile: str) -> int | None:
+    """How many participants of one domain on one host discover each other under this Fast DDS
+    profile: min(maxInitialPeersRange of its UDPv4 transports, mutation_tries + 1).  None when the
+    profile sets no initial-peers range (its discovery is not unicast probing, e.g. multicast)."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(profile).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(str(exc)) from None
+    local = lambda el: el.tag.rsplit("}", 1)[-1]         # noqa: E731 - the tag without its namespace
+    ranges = [int(el.text or "") for el in root.iter() if local(el) == "maxInitialPeersRange"]
+    tries = [int(el.text or "") for el in root.iter() if local(el) == "mutation_tries"]
+    if not ranges:
+        return None
+    return min(min(ranges), (min(tries) if tries else DEFAULT_MUTATION_TRIES) + 1)
+
+
+def domains_spanned(domain_id: int, participants: int) -> range:
+    """The domain ids whose port ranges the unicast ports of ``participants`` participants of
+    ``domain_id`` reach into (beyond about 120 participants the next domain's)."""
+    top = USER_OFFSET + PARTICIPANT_GAIN * (max(1, participants) - 1)     # the last one's user port
+    return range(domain_id, domain_id + 1 + top // DOMAIN_GAIN)
+
+
 def participants_present(domain_id: int, max_participants: int = 32) -> bool:
     """True if a DDS participant holds one of the domain's first unicast metatraffic ports on
     127.0.0.1 (7410 + 250 id + 2 k): someone is in the domain, whether or not its names are known yet."""
@@ -128,18 +161,30 @@ class DomainBusy(RuntimeError):
     """Another launcher runs in this domain."""
 
 
-def claim_for_launch(domain_id: int) -> DomainClaim:
+def claim_for_launch(domain_id: int, participants: int = 1) -> DomainClaim:
     """A launcher's hold on its domain, also when the domain came from the environment.
 
     Two locks: ``<id>.launch.lock`` (one launcher per domain: DomainBusy when another launcher holds
     it) and, when free, the domain's claim ``<id>.lock`` (so free_domain_id skips it).  The claim may
     be held already by whoever chose the domain for us (a test, a benchmark): that is not a conflict.
+    A run of more participants than one domain's ports hold also claims the next domains
+    (``domains_spanned``): DomainBusy when another run holds one or a DDS process uses its ports.
     """
     fd = _try_lock(os.path.join(LOCK_DIR, f"{int(domain_id)}.launch.lock"))
     if fd is None:
         raise DomainBusy(f"ROS_DOMAIN_ID={int(domain_id)} is in use by another launcher on this host")
+    fds = [fd]
     claim = _try_lock(_lock_path(int(domain_id)))
-    return DomainClaim._holding(int(domain_id), [fd] + ([] if claim is None else [claim]))
+    fds += [] if claim is None else [claim]
+    for extra in domains_spanned(int(domain_id), participants)[1:]:
+        more = [_try_lock(os.path.join(LOCK_DIR, f"{extra}.launch.lock")), _try_lock(_lock_path(extra))]
+        if None in more or not _ports_free(extra):
+            for f in fds + [m for m in more if m is not None]:
+                os.close(f)
+            raise DomainBusy(f"{participants} participants on ROS_DOMAIN_ID={int(domain_id)} use the ports of "
+                             f"domain {extra} too, and domain {extra} is in use on this host (pick another domain)")
+        fds += more
+    return DomainClaim._holding(int(domain_id), fds)
 
 
 def _lock_path(domain_id: int) -> str:

@@ -195,8 +195,8 @@ def test_the_bag_profile_is_the_loopback_profile_with_a_larger_receive_buffer(mo
     variant = REPO / "config" / "fastdds_loopback_bag.xml"
     a, b = loop.read_text(), variant.read_text()
     strip = lambda text: text[text.index("<dds"):]          # noqa: E731 - the XML, less the header comment
-    assert strip(b) == strip(a).replace("<maxInitialPeersRange>128</maxInitialPeersRange>\n",
-                                        "<maxInitialPeersRange>128</maxInitialPeersRange>\n"
+    assert strip(b) == strip(a).replace("<maxInitialPeersRange>160</maxInitialPeersRange>\n",
+                                        "<maxInitialPeersRange>160</maxInitialPeersRange>\n"
                                         "        <receiveBufferSize>4194304</receiveBufferSize>\n")
     env = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(loop)}
     assert use_bag_profile(env) == str(variant) and env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(variant)

@@ -120,6 +120,50 @@ def test_case6_rejected_launch_keeps_the_previous_run(tmp_path, small_config, ca
     assert _files(out) == before
 
 
+def test_more_participants_than_the_profile_lets_discover_is_refused_before_anything_starts(
+        tmp_path, small_config, capsys, no_process, monkeypatch):
+    # the shipped profile: 160 (maxInitialPeersRange and mutation_tries + 1)
+    assert ros_env.profile_participant_limit(ros_env.PROFILE_PATH) == 160
+    # without mutation_tries, Fast DDS's default of 100 caps a domain at 101: what was measured
+    tight = tmp_path / "tight.xml"
+    text = Path(ros_env.PROFILE_PATH).read_text()
+    tight.write_text(text.replace("<mutation_tries>160</mutation_tries>", ""))
+    assert ros_env.profile_participant_limit(str(tight)) == 101
+    bad = tmp_path / "bad.xml"
+    bad.write_text(text[:200])
+    out = tmp_path / "run"
+    before = _previous_run(out)
+    robots = ["--robots", "100", "--steps", "5", "--controller", "dcvt", "--formulation", "fair", "--no-progress",
+              "--config", str(small_config), "--out", str(out), "--overwrite"]
+    monkeypatch.setenv("COVERAGE_DDS_PROFILE", str(tight))
+    err = _refused(robots, capsys)       # 100 robots, world_sim, the dual coordinator, the recorder
+    assert "103 DDS participants" in err and "at most 101" in err, err
+    monkeypatch.setenv("COVERAGE_DDS_PROFILE", str(bad))
+    assert "does not parse" in _refused(robots, capsys)
+    assert _files(out) == before
+
+
+def test_a_run_past_one_domains_ports_claims_the_next_domain_too():
+    assert list(ros_env.domains_spanned(7, 120)) == [7]          # the last user port: 7400 + 250 d + 249
+    assert list(ros_env.domains_spanned(7, 121)) == [7, 8]
+    assert list(ros_env.domains_spanned(7, 160)) == [7, 8]
+    held = ros_env.free_domain_id()          # another run's domain
+    below = int(held) - 1                    # a run there with 130 participants reaches into it
+    try:
+        with pytest.raises(ros_env.DomainBusy, match=f"domain {int(held)}"):
+            ros_env.claim_for_launch(below, 130)
+        ros_env.claim_for_launch(below, 10).release()         # within its own ports: no conflict
+    finally:
+        held.release()
+    big = ros_env.claim_for_launch(below, 130)
+    try:
+        with pytest.raises(ros_env.DomainBusy):
+            ros_env.claim_for_launch(below + 1, 1)            # now the big run's
+    finally:
+        big.release()
+    ros_env.claim_for_launch(below + 1, 1).release()
+
+
 def _world_info(cfg, run_id):
     from coverage_interfaces.msg import WorldInfo
     return WorldInfo(run_id=run_id, seed=1, formulation="fair", num_robots=cfg.robots.num_robots,

@@ -22,9 +22,9 @@ TOPICS = ("/world/info", "/world/tick", "/coverage/costs", "/coverage/dual_weigh
 PROBE_NODE = "coverage_domain_probe"
 
 
-def claim(env: dict) -> ros_env.DomainClaim:
+def claim(env: dict, participants: int = 1) -> ros_env.DomainClaim:
     try:
-        return ros_env.claim_for_launch(int(env["ROS_DOMAIN_ID"]))
+        return ros_env.claim_for_launch(int(env["ROS_DOMAIN_ID"]), participants)
     except ros_env.DomainBusy as exc:
         raise LaunchError(f"refusing to start: {exc}") from None
 

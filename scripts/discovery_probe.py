@@ -1,0 +1,128 @@
+"""How many DDS participants of one domain on this host discover each other (docs/ros_stack.md,
+"Participants per host").
+
+    python scripts/discovery_probe.py --participants 40,110,130 --window-s 60 [--server]
+
+For each count n it claims a free domain, forks n children from this process (which imported rclpy
+but never initialised it, as the launcher's fork server does), and each child starts one node with a
+publisher and a subscription on /probe.  After the last child is up it waits --window-s, then every
+child reports the most /probe publishers it ever saw and when it first saw all n.  A child that saw
+only its own is isolated: nobody discovered it.  --server runs the Fast DDS discovery server
+(scripts/swarm/discovery.py) and makes every child its client.  The profile is the project's
+(COVERAGE_DDS_PROFILE picks another).  Every child is stopped by PID; the last line is key=value.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from scripts import ros_env  # noqa: E402
+
+TOPIC = "/probe"
+
+
+def child(k: int, n: int, folder: Path) -> None:
+    import rclpy
+    from std_msgs.msg import Int32
+    rclpy.init()
+    node = rclpy.create_node(f"discovery_probe_{k}")
+    node.create_publisher(Int32, TOPIC, 10)
+    node.create_subscription(Int32, TOPIC, lambda msg: None, 10)
+    started, saw_all, most = time.time(), None, 0
+    (folder / f"{k}.ready").touch()
+    while not (folder / "stop").exists():
+        rclpy.spin_once(node, timeout_sec=0.2)
+        seen = node.count_publishers(TOPIC)
+        most = max(most, seen)
+        if saw_all is None and seen >= n:
+            saw_all = time.time()
+    (folder / f"{k}.json").write_text(json.dumps({"k": k, "most": most, "started": started, "saw_all": saw_all}))
+
+
+def probe(n: int, window_s: float, server: bool) -> dict:
+    claim = ros_env.free_domain_id()
+    env = ros_env.ros_environment(int(claim))
+    folder = Path(tempfile.mkdtemp(prefix=f"discovery_probe_{n}_"))
+    saved = dict(os.environ)
+    os.environ.update(env)               # the children read it at rclpy.init
+    disc, pids = None, []
+    try:
+        if server:
+            from scripts.swarm.discovery import DiscoveryServer
+            disc = DiscoveryServer(folder / "server.log", env)
+            os.environ["ROS_DISCOVERY_SERVER"] = disc.start()
+        t0 = time.time()
+        for k in range(n):
+            pid = os.fork()
+            if pid == 0:                 # the child never returns into the parent's code
+                code = 1
+                try:
+                    child(k, n, folder)
+                    code = 0
+                finally:
+                    os._exit(code)       # skips the participant's destructor, which can hang at exit
+            pids.append(pid)
+        while sum((folder / f"{k}.ready").exists() for k in range(n)) < n and time.time() - t0 < 600:
+            time.sleep(0.5)
+        up_s = time.time() - t0
+        time.sleep(window_s)
+        (folder / "stop").touch()
+        deadline = time.time() + 30
+        for pid in pids:
+            while not os.waitpid(pid, os.WNOHANG)[0] and time.time() < deadline:
+                time.sleep(0.05)
+    finally:
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+        if disc is not None:
+            disc.stop()
+        os.environ.clear()
+        os.environ.update(saved)
+        claim.release()
+        ros_env.shm_clean()
+    rows = [json.loads((folder / f"{k}.json").read_text()) for k in range(n) if (folder / f"{k}.json").exists()]
+    first = min((r["started"] for r in rows), default=t0)
+    full = sorted(r["saw_all"] - first for r in rows if r["saw_all"])
+    most = sorted(r["most"] for r in rows)
+    return {"n": n, "up_s": round(up_s, 1), "reported": len(rows), "saw_all": len(full),
+            "last_saw_all_s": round(full[-1], 1) if len(full) == n else None,
+            "median_seen": most[len(most) // 2] if most else 0,
+            "isolated": [r["k"] for r in rows if r["most"] <= 1], "folder": str(folder)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--participants", default="40,110", help="comma-separated counts")
+    ap.add_argument("--window-s", type=float, default=60.0, help="how long to watch after the last one is up")
+    ap.add_argument("--server", action="store_true", help="through the Fast DDS discovery server")
+    args = ap.parse_args(argv)
+    try:
+        counts = [int(c) for c in args.participants.split(",")]
+    except ValueError:
+        ap.error(f"--participants: expected comma-separated integers, got {args.participants!r}")
+    if any(c < 2 or c > 400 for c in counts) or not args.window_s > 0:
+        ap.error("--participants must be in 2..400 and --window-s > 0")
+    import rclpy  # noqa: F401 - imported before the forks, never initialised here
+    from std_msgs.msg import Int32  # noqa: F401
+    for n in counts:
+        r = probe(n, args.window_s, args.server)
+        print(json.dumps(r), flush=True)
+        last = r
+    print(f"participants={last['n']} saw_all={last['saw_all']} isolated={len(last['isolated'])} "
+          f"median_seen={last['median_seen']} up_s={last['up_s']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
