@@ -113,8 +113,9 @@ def main(argv=None) -> int:
         ap.error(f"--participants: expected comma-separated integers, got {args.participants!r}")
     if any(c < 2 or c > 400 for c in counts) or not args.window_s > 0:
         ap.error("--participants must be in 2..400 and --window-s > 0")
-    import rclpy  # noqa: F401 - imported before the forks, never initialised here
-    from std_msgs.msg import Int32  # noqa: F401
+    import importlib
+    for module in ("rclpy", "std_msgs.msg"):     # before the forks, so each child starts warm; never initialised here
+        importlib.import_module(module)
     for n in counts:
         r = probe(n, args.window_s, args.server)
         print(json.dumps(r), flush=True)
