@@ -37,7 +37,7 @@ OPTIONS = {"state_file": ("", "JSON file of the last published update, resumed f
 
 class DualCoordinatorNode(Node):
     def __init__(self, base):
-        super().__init__("dual_coordinator")
+        super().__init__("dual_coordinator", **rc.node_kwargs(base))
         cfg = self.cfg = rc.declare_config(self, base)
         opts = rc.declare_options(self, OPTIONS)
         self.state_file = Path(opts["state_file"]) if opts["state_file"] else None

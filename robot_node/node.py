@@ -44,7 +44,7 @@ class RobotNode(Node):
     def __init__(self, base_cfg, robot: int):
         # The namespace must be known before the node exists: main() reads robot_id from the arguments.
         super().__init__("robot_node", namespace=rc.ns(robot),
-                         parameter_overrides=[Parameter("use_sim_time", value=True)])
+                         **rc.node_kwargs(base_cfg, [Parameter("use_sim_time", value=True)]))
         self.finished, self.fatal, self.exit_code = False, None, 0
         cfg = rc.declare_config(self, base_cfg)
         opts = rc.declare_options(self, OPTIONS)

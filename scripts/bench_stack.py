@@ -67,12 +67,13 @@ def _per_step(io: list, *keys) -> float:
 
 
 def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "",
-              beacons: str | None = None, config: str | None = None) -> dict:
+              beacons: str | None = None, config: str | None = None, node_services: str = "on") -> dict:
     out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
     spec = LaunchSpec(n, args.steps, args.controller, "fair", str(out), overwrite=True, config=config or args.config,
                       model=model if args.controller == "lpac" else None, spawn=args.spawn, no_progress=True,
-                      gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons, discovery=args.discovery)
+                      gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons, discovery=args.discovery,
+                      node_services=None if node_services == "on" else node_services)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
     r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
@@ -88,6 +89,7 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            "round_median_ms": float(np.median(rounds) * 1e3) if len(rounds) else None,
            "round_p99_ms": float(np.percentile(rounds, 99) * 1e3) if len(rounds) else None,
            "beacon_median_ms": float(np.median(beacon_s) * 1e3), "beacons": beacons or "config",
+           "node_services": node_services, "label": tag[1:] or (beacons or "config"),
            "beacons_in_per_step": _per_step(io, "beacons_in"),
            "msgs_in_per_step": _per_step(io, "beacons_in", "packets_in", "world_in"),
            "msgs_out_per_step": _per_step(io, "beacons_out", "packets_out") + 1.0,     # + the command
@@ -158,6 +160,8 @@ def main():
     ap.add_argument("--discovery", default="simple", choices=("simple", "server"))
     ap.add_argument("--beacons", default="cells", help="comma-separated beacon modes to run for each N "
                     "(cells: partitioned, the default; all: the one all-to-all topic), e.g. cells,all")
+    ap.add_argument("--node-services", default="on", help="comma-separated: on (the nodes' parameter and "
+                    "type-description services and /rosout) and/or off, e.g. on,off: each N with both, in one call")
     ap.add_argument("--world-scale", action="store_true", help="world side x sqrt(N / 32): the density of 32 "
                     "robots on the config's world at every N")
     ap.add_argument("--compare-viz", action="store_true", help="each N with the /viz topics off and on")
@@ -170,6 +174,9 @@ def main():
     modes = [m.strip() for m in args.beacons.split(",") if m.strip()]
     if not modes or set(modes) - {"cells", "all"}:
         raise SystemExit(f"bench_stack: --beacons takes cells and/or all, got {args.beacons!r}")
+    services = [m.strip() for m in args.node_services.split(",") if m.strip()]
+    if not services or set(services) - {"on", "off"}:
+        raise SystemExit(f"bench_stack: --node-services takes on and/or off, got {args.node_services!r}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from robot_node.lpac import LpacPolicy
@@ -196,8 +203,10 @@ def main():
             rows.append(compare_viz(n, args, model))
             continue
         for mode in modes:
-            rows.append(bench_one(n, args, model, tag=f"_{mode}", beacons=mode, config=sized.get(n)))
-            rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+            for svc in services:
+                tag = f"_{mode}" if services == ["on"] else f"_{mode}_services_{svc}"
+                rows.append(bench_one(n, args, model, tag=tag, beacons=mode, config=sized.get(n), node_services=svc))
+                rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
     if args.compare_viz:
         (out / "bench_viz.json").write_text(json.dumps(rows, indent=2))
         print("| robots | steps/s viz off (runs) | steps/s viz on (runs) | on / off |\n|---|---|---|---|")
@@ -209,15 +218,15 @@ def main():
             f"viz_ratio_{r['robots']}={r['ratio']:.3f}" for r in rows))
         return
     (out / "bench.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| robots | beacons | steps/s | round median / p99 (ms) | beacon median (ms) | mean degree | "
+    lines = ["| robots | beacons | node services | steps/s | round median / p99 (ms) | beacon median (ms) | mean degree | "
              "beacons in / msgs in / msgs out per robot-step | discovery (s) | CPU per step: world_sim / robot "
              "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
     for r in rows:
-        lines.append(f"| {r['robots']} | {r['beacons']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
+        lines.append(f"| {r['robots']} | {r['beacons']} | {r['node_services']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
                      f"{f(r['round_p99_ms'])} | {r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | "
                      f"{r['beacons_in_per_step']:.1f} / {r['msgs_in_per_step']:.1f} / {r['msgs_out_per_step']:.1f} | "
                      f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "
@@ -227,10 +236,10 @@ def main():
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"gnn={args.gnn} " + " ".join(
-        f"steps_per_s_{r['robots']}_{r['beacons']}={r['steps_per_s']:.2f} "
-        f"discovery_s_{r['robots']}_{r['beacons']}={r['discovery_s']:.1f} "
-        f"robot_cpu_ms_{r['robots']}_{r['beacons']}={r['robot_cpu_ms_per_step']:.1f} "
-        f"beacons_in_{r['robots']}_{r['beacons']}={r['beacons_in_per_step']:.1f}" for r in rows))
+        f"steps_per_s_{r['robots']}_{r['label']}={r['steps_per_s']:.2f} "
+        f"discovery_s_{r['robots']}_{r['label']}={r['discovery_s']:.1f} "
+        f"robot_cpu_ms_{r['robots']}_{r['label']}={r['robot_cpu_ms_per_step']:.1f} "
+        f"beacons_in_{r['robots']}_{r['label']}={r['beacons_in_per_step']:.1f}" for r in rows))
 
 
 if __name__ == "__main__":

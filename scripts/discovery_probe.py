@@ -28,11 +28,15 @@ from scripts import ros_env  # noqa: E402
 TOPIC = "/probe"
 
 
-def child(k: int, n: int, folder: Path) -> None:
+def child(k: int, n: int, folder: Path, lean: bool) -> None:
     import rclpy
+    from rclpy.parameter import Parameter
     from std_msgs.msg import Int32
     rclpy.init()
-    node = rclpy.create_node(f"discovery_probe_{k}")
+    # lean: none of the services an rclpy node adds by itself (parameters, type description) and no
+    # rosout writer, so fewer endpoints for discovery to exchange
+    node = rclpy.create_node(f"discovery_probe_{k}", start_parameter_services=not lean, enable_rosout=not lean,
+                             parameter_overrides=[Parameter("start_type_description_service", value=not lean)])
     node.create_publisher(Int32, TOPIC, 10)
     node.create_subscription(Int32, TOPIC, lambda msg: None, 10)
     started, saw_all, most = time.time(), None, 0
@@ -46,7 +50,7 @@ def child(k: int, n: int, folder: Path) -> None:
     (folder / f"{k}.json").write_text(json.dumps({"k": k, "most": most, "started": started, "saw_all": saw_all}))
 
 
-def probe(n: int, window_s: float, server: bool) -> dict:
+def probe(n: int, window_s: float, server: bool, lean: bool) -> dict:
     claim = ros_env.free_domain_id()
     env = ros_env.ros_environment(int(claim))
     folder = Path(tempfile.mkdtemp(prefix=f"discovery_probe_{n}_"))
@@ -64,7 +68,7 @@ def probe(n: int, window_s: float, server: bool) -> dict:
             if pid == 0:                 # the child never returns into the parent's code
                 code = 1
                 try:
-                    child(k, n, folder)
+                    child(k, n, folder, lean)
                     code = 0
                 finally:
                     os._exit(code)       # skips the participant's destructor, which can hang at exit
@@ -95,7 +99,7 @@ def probe(n: int, window_s: float, server: bool) -> dict:
     first = min((r["started"] for r in rows), default=t0)
     full = sorted(r["saw_all"] - first for r in rows if r["saw_all"])
     most = sorted(r["most"] for r in rows)
-    return {"n": n, "up_s": round(up_s, 1), "reported": len(rows), "saw_all": len(full),
+    return {"n": n, "nodes": "lean" if lean else "full", "up_s": round(up_s, 1), "reported": len(rows), "saw_all": len(full),
             "last_saw_all_s": round(full[-1], 1) if len(full) == n else None,
             "median_seen": most[len(most) // 2] if most else 0,
             "isolated": [r["k"] for r in rows if r["most"] <= 1], "folder": str(folder)}
@@ -106,6 +110,10 @@ def main(argv=None) -> int:
     ap.add_argument("--participants", default="40,110", help="comma-separated counts")
     ap.add_argument("--window-s", type=float, default=60.0, help="how long to watch after the last one is up")
     ap.add_argument("--server", action="store_true", help="through the Fast DDS discovery server")
+    ap.add_argument("--nodes", choices=("full", "lean", "both"), default="full",
+                    help="lean: no parameter or type-description services, no rosout; both: full and lean "
+                         "alternating --repeats times per count, and their ratio of times to all-seen-all")
+    ap.add_argument("--repeats", type=int, default=1)
     args = ap.parse_args(argv)
     try:
         counts = [int(c) for c in args.participants.split(",")]
@@ -116,12 +124,22 @@ def main(argv=None) -> int:
     import importlib
     for module in ("rclpy", "std_msgs.msg"):     # before the forks, so each child starts warm; never initialised here
         importlib.import_module(module)
+    kinds = {"full": [False], "lean": [True], "both": [False, True]}[args.nodes]
+    times = {False: [], True: []}
     for n in counts:
-        r = probe(n, args.window_s, args.server)
-        print(json.dumps(r), flush=True)
-        last = r
+        for _ in range(max(1, args.repeats)):
+            for lean in kinds:
+                r = probe(n, args.window_s, args.server, lean)
+                print(json.dumps(r), flush=True)
+                times[lean].append(r["last_saw_all_s"])
+                last = r
+    tail = ""
+    if args.nodes == "both" and None not in times[False] + times[True]:
+        import statistics
+        full, lean = statistics.median(times[False]), statistics.median(times[True])
+        tail = f" full_all_seen_s={full:.1f} lean_all_seen_s={lean:.1f} lean_over_full={lean / full:.2f}"
     print(f"participants={last['n']} saw_all={last['saw_all']} isolated={len(last['isolated'])} "
-          f"median_seen={last['median_seen']} up_s={last['up_s']}")
+          f"median_seen={last['median_seen']} up_s={last['up_s']}{tail}")
     return 0
 
 

@@ -69,3 +69,46 @@ def test_params_file_and_dash_p_set_config_keys(tmp_path):
 def test_a_bad_parameter_is_a_clear_config_error(arg, words):
     got = _probe("--ros-args", "-p", arg)
     assert isinstance(got, str) and "ConfigError" in got and words in got, got
+
+
+SERVICES_PROBE = r"""
+import json, sys
+import rclpy
+from world_sim import ros_common as rc
+base, ros_args = rc.base_config(sys.argv[1:], "probe")
+rclpy.init(args=["probe"] + ros_args)
+node = rclpy.create_node("probe", **rc.node_kwargs(base))
+try:
+    own = sorted(name for name, _ in node.get_service_names_and_types() if name.startswith("/probe/"))
+    publishers = sorted(name for name, _ in node.get_publisher_names_and_types_by_node("probe", "/"))
+    try:
+        rc.declare_config(node, base)
+        error = ""
+    except Exception as exc:
+        error = f"{type(exc).__name__}: {exc}"
+    print(json.dumps({"services": own, "publishers": publishers, "error": error}))
+finally:
+    node.destroy_node()
+    rclpy.shutdown()
+"""
+
+
+def _services_probe(*argv):
+    with ros_env.free_domain_id() as domain:
+        r = subprocess.run([sys.executable, "-c", SERVICES_PROBE, *argv], env=ros_env.ros_environment(domain),
+                           cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_node_services_off_drops_the_parameter_and_type_description_services_and_rosout(tmp_path):
+    on = _services_probe()
+    assert {"/probe/get_parameters", "/probe/set_parameters", "/probe/get_type_description"} <= set(on["services"])
+    assert "/rosout" in on["publishers"] and on["error"] == ""
+    off_toml = tmp_path / "off.toml"
+    off_toml.write_text("[runtime]\nnode_services = false\n")
+    off = _services_probe("--config", str(off_toml))
+    assert off["services"] == [] and "/rosout" not in off["publishers"] and off["error"] == ""
+    # it must be known before the node exists: a -p value that differs from the --config file is refused
+    late = _services_probe("--ros-args", "-p", "runtime.node_services:=false")
+    assert late["error"].startswith("ConfigError") and "runtime.node_services" in late["error"], late

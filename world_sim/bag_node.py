@@ -46,7 +46,8 @@ def make_node(base):
 
     class BagNode(Node):
         def __init__(self):
-            super().__init__("bag_recorder")             # bag.NODE_NAME: world_sim's start gate looks for it
+            # bag.NODE_NAME: world_sim's start gate looks for it
+            super().__init__("bag_recorder", **rc.node_kwargs(base))
             self.cfg = rc.declare_config(self, base)
             opts = rc.declare_options(self, {"run_dir": ("", "run folder: the bag is run_dir/bag")})
             if not opts["run_dir"]:

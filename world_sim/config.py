@@ -170,6 +170,9 @@ class RuntimeConfig:
                             "0 = none", lo=0.0, hi=100.0)
     viz_cell_m: float = _f(8.0, "choice: cell side of the /viz OccupancyGrids (1024 m world: 128 x 128 cells)",
                            lo=0.0, lo_open=True, hi=1e6)
+    node_services: bool = _f(True, "choice: every node offers ROS's parameter and type-description services and "
+                             "logs to /rosout (ros2 param, ros2 service); false halves the endpoints discovery "
+                             "exchanges (docs/ros_stack.md, 'Participants per host'); read from --config")
     record: bool = _f(False, "choice: a bag recorder writes every topic of the run to a rosbag2 (MCAP); world_sim "
                       "waits for it before step 0")
     record_max_mib: float = _f(4096.0, "choice: the bag stops growing past this size (later messages are "

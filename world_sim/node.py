@@ -43,7 +43,7 @@ OPTIONS = {"run_dir": ("", "run folder for world_sim_summary.json ('' = none)")}
 
 class WorldSimNode(Node):
     def __init__(self, base):
-        super().__init__("world_sim")
+        super().__init__("world_sim", **rc.node_kwargs(base))
         cfg = self.cfg = rc.declare_config(self, base)
         run_dir = rc.declare_options(self, OPTIONS)
         self.summary_path = Path(run_dir["run_dir"]) / "world_sim_summary.json" if run_dir["run_dir"] else None

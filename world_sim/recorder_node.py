@@ -31,7 +31,7 @@ def make_node(base):
 
     class RecorderNode(Node):
         def __init__(self):
-            super().__init__("recorder")
+            super().__init__("recorder", **rc.node_kwargs(base))
             self.cfg = rc.declare_config(self, base)
             opts = rc.declare_options(self, {"run_dir": ("", "run folder of the episode files"),
                                              "launcher_pid": (0, "the launcher's PID (0: none)")})

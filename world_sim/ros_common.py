@@ -238,6 +238,15 @@ def guard(node, fn):
 
 
 # -- the one config schema as ROS parameters -----------------------------------------------------
+def node_kwargs(base, overrides=()) -> dict:
+    """The Node() arguments that must be known before the node exists: ``runtime.node_services``
+    from the --config file (declare_config refuses a -p or params-file value that differs)."""
+    from rclpy.parameter import Parameter
+    on = bool(base.runtime.node_services)
+    return dict(start_parameter_services=on, enable_rosout=on,
+                parameter_overrides=[*overrides, Parameter("start_type_description_service", value=on)])
+
+
 def declare_config(node, base):
     """Declare every config key as a read-only ROS parameter ``section.key`` (description = its
     source, range = its schema bounds), defaulting to ``base``; returns the Config the parameters
@@ -272,7 +281,11 @@ def declare_config(node, base):
                 flat[spec.name] = node.declare_parameter(spec.name, value, d).value
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise ConfigError(f"ROS parameter '{spec.name}': {exc}") from None
-    return config_from_flat(flat)
+    cfg = config_from_flat(flat)
+    if cfg.runtime.node_services != base.runtime.node_services:
+        raise ConfigError("ROS parameter 'runtime.node_services' is read from --config before the node exists; "
+                          f"set it there (got {cfg.runtime.node_services} against {base.runtime.node_services})")
+    return cfg
 
 
 def declare_options(node, options: dict) -> dict:

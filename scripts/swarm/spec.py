@@ -91,6 +91,10 @@ _OPTIONS = [
                                            "Discovery Server on 127.0.0.1 that every node is a client of")),
     ("beacons", "--beacons", dict(default=None, choices=("cells", "all"),
                                   help="cells: a robot hears its 3 x 3 block of beacon cells; all: one topic")),
+    ("node_services", "--node-services", dict(default=None, choices=("on", "off"),
+                                              help="off: nodes without ROS's parameter and type-description "
+                                                   "services and /rosout (fewer discovery endpoints; ros2 param "
+                                                   "does not reach them)")),
     ("viz_rate_hz", "--viz-rate-hz", dict(type=float, default=None,
                                           help="world_sim's /viz topics (RViz, Foxglove) at most this often; 0 = off")),
     ("network", "--network", dict(default="loopback", choices=("loopback", "lan"),
@@ -151,6 +155,7 @@ class LaunchSpec:
     standin_cmd_timeout_s: float = 1.0
     discovery: str = "simple"
     beacons: str | None = None
+    node_services: str | None = None
     viz_rate_hz: float | None = None
     network: str = "loopback"
     peers: str = ""
@@ -238,6 +243,8 @@ def _config(spec: LaunchSpec, run_id: int) -> Config:
     flags = {OVERRIDES[k]: (getattr(spec, k), FLAGS[k]) for k in OVERRIDES if getattr(spec, k) is not None}
     flags |= {"runtime.external_robots": (external, "--external"),
               "runtime.lockstep": (not spec.realtime, "--realtime"), "runtime.run_id": (run_id, "run id")}
+    if spec.node_services is not None:
+        flags["runtime.node_services"] = (spec.node_services == "on", "--node-services")
     if spec.record:               # else the config file's runtime.record holds
         flags["runtime.record"] = (True, "--record")
     in_file = data.get("runtime", {}) if isinstance(data.get("runtime"), dict) else {}
