@@ -356,6 +356,7 @@ def main(argv=None):
                   f"jobs={len(per_exp[e.name])} to_run={len(per_exp[e.name] & set(todo))}")
         print(f"unique_jobs={len(jobs)} to_run={len(todo)} (experiments share the settings they have in common)")
         return
+    resumed = len(jobs) - len(todo)                 # on disk before this run
     if args.report_only:
         todo = []
     t0 = time.time()
@@ -397,7 +398,7 @@ def main(argv=None):
               f"report={folder / 'table.md'}")
     rate = f"{60 * ran / wall:.2f}" if ran and wall > 0 else "0"
     print(f"experiments={','.join(e.name for e in experiments)} jobs={len(jobs)} ran={ran} "
-          f"resumed={len(jobs) - len(todo)} wall_s={wall:.0f} jobs_per_min={rate}")
+          f"resumed={resumed} wall_s={wall:.0f} jobs_per_min={rate}")
 
 
 if __name__ == "__main__":
