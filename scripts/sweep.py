@@ -237,9 +237,17 @@ def expand(experiments: list[Experiment], model_sha: str) -> dict[JobKey, dict]:
         for setting in exp.settings:
             for (seed, controller), key in job_keys(exp, setting, model_sha).items():
                 job = jobs.setdefault(key, {"config": flatten(setting.cfg), "seed": seed, "controller": controller,
-                                            "may_differ": set(), "cfg": setting.cfg})
+                                            "may_differ": set(), "cfg": setting.cfg, "env_index": seed - exp.first_seed})
                 job["may_differ"] |= set(exp.may_differ)
+                job["env_index"] = min(job["env_index"], seed - exp.first_seed)   # its earliest place in any experiment
     return jobs
+
+
+def run_order(jobs: dict, keys) -> list:
+    """Environment by environment (each experiment's first environment, then its second, ...), so an
+    interrupted sweep has every setting at about the same number of environments, and a one-environment
+    experiment runs in the first round; within a round the longest job first, to keep the pool busy."""
+    return sorted(keys, key=lambda k: (jobs[k]["env_index"], -job_cost(jobs[k]), k.path(Path("."))))
 
 
 def job_cost(job: dict) -> float:
@@ -346,9 +354,7 @@ def main(argv=None):
     from scripts.executor import sha256_file
     model_sha = sha256_file(model) if uses_lpac else ""
     jobs = expand(experiments, model_sha)
-    # seed by seed, so an interrupted sweep has every setting at the same number of environments;
-    # the longest job of a seed first, to keep the pool busy
-    todo = sorted((k for k in jobs if not k.path(out).is_file()), key=lambda k: (k.seed, -job_cost(jobs[k])))
+    todo = run_order(jobs, [k for k in jobs if not k.path(out).is_file()])
     per_exp = {e.name: {k for s in e.settings for k in job_keys(e, s, model_sha).values()} for e in experiments}
     if args.list:
         for e in experiments:

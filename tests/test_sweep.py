@@ -333,6 +333,19 @@ def test_the_key_covers_what_an_episode_reads_and_survives_added_options():
         assert sw.config_digest(load_config(None, fair | over)) != digest, over
 
 
+def test_jobs_run_environment_by_environment_across_experiments():
+    from scripts import sweep as sw
+    jobs = sw.expand([sw.load_experiment(p) for p in sw.resolve_names(["all"])], "m" * 64)
+    order = sw.run_order(jobs, list(jobs))
+    ranks = [jobs[k]["env_index"] for k in order]
+    assert ranks == sorted(ranks) and ranks[0] == 0
+    first_round = [k for k in order if jobs[k]["env_index"] == 0]
+    assert {k.seed for k in first_round} == {0, 72}          # seed 72: the case study's one environment
+    assert len({k.config_sha256 for k in first_round}) == len({k.config_sha256 for k in jobs})   # every setting
+    costs = [sw.job_cost(jobs[k]) for k in first_round]
+    assert costs == sorted(costs, reverse=True)
+
+
 def test_lpac_may_run_with_another_radius_only_when_named(tiny):
     from robot_node.lpac import CheckpointError, LpacPolicy
     cfg = load_config(TINY, {"comm.comm_radius_m": 60.0})
