@@ -72,6 +72,8 @@ def build_parser():
     ap.add_argument("--connect-timeout-s", type=float, default=20.0, help="how long to wait for --scheduler to answer")
     ap.add_argument("--report-only", action="store_true", help="write the tables and plots from the results there")
     ap.add_argument("--list", action="store_true", help="print each experiment's jobs (to run / done) and stop")
+    ap.add_argument("--docs", default=None, help="also put every table and plot between the experiment's "
+                    "<!-- sweep:NAME --> markers of this markdown file (docs/experiments.md)")
     return ap
 
 
@@ -337,6 +339,14 @@ def parse(argv=None):
         raise SweepError(f"two experiment files have the same name: {names}")
     out = Path(args.out)
     check_out(out)
+    if args.docs:
+        from scripts.sweep_report import check_docs
+        try:
+            check_docs(Path(args.docs), [e.name for e in experiments])
+        except OSError as exc:
+            raise SweepError(f"--docs: {exc}") from None
+        except ValueError as exc:
+            raise SweepError(f"--docs: {exc}") from None
     model = Path(args.model) if args.model else DEFAULT_MODEL
     if any(is_lpac(c) for e in experiments for c in e.controllers):
         check_model(model, experiments)
@@ -402,6 +412,9 @@ def main(argv=None):
         secs = sum(float(r["seconds"]) for per in res.values() for c in per.values() for r in c.values())
         print(f"experiment={e.name} jobs={len(per_exp[e.name])} done={done} episode_core_s={secs:.0f} "
               f"report={folder / 'table.md'}")
+    if args.docs:
+        from scripts.sweep_report import publish_docs
+        publish_docs(experiments, out, Path(args.docs), time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
     rate = f"{60 * ran / wall:.2f}" if ran and wall > 0 else "0"
     print(f"experiments={','.join(e.name for e in experiments)} jobs={len(jobs)} ran={ran} "
           f"resumed={resumed} wall_s={wall:.0f} jobs_per_min={rate}")

@@ -568,3 +568,43 @@ REPORTERS = {"curves": report_curves, "table": report_table, "grid": report_grid
 
 def write_report(exp, res: dict, folder: Path, command: str) -> str:
     return REPORTERS[exp.report](exp, res, folder, command)
+
+
+# -- the report in the docs -----------------------------------------------------------------------
+def doc_markers(name: str) -> tuple[str, str]:
+    return f"<!-- sweep:{name} -->", f"<!-- /sweep:{name} -->"
+
+
+def check_docs(doc: Path, names: list[str]) -> None:
+    """ValueError unless ``doc`` holds one pair of markers per experiment (checked before any run)."""
+    text = doc.read_text()
+    for name in names:
+        start, end = doc_markers(name)
+        if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+            raise ValueError(f"{doc} needs one '{start}' ... '{end}' block for experiment {name}")
+
+
+def publish_docs(experiments, out: Path, doc: Path, when: str) -> None:
+    """Put each experiment's table.md (less its title) and its plots between the experiment's markers
+    in ``doc``; the plots are copied beside it, under img/experiments/."""
+    import shutil
+    img = doc.parent / "img" / "experiments"
+    img.mkdir(parents=True, exist_ok=True)
+    text = doc.read_text()
+    for exp in experiments:
+        folder = out / exp.name
+        table = (folder / "table.md").read_text().strip().splitlines()
+        body = [line for line in table[1:] if not line.startswith("# ")]
+        pictures = []
+        for png in sorted(folder.glob("*.png")):
+            dest = img / f"{exp.name}_{png.name}"
+            shutil.copyfile(png, dest)
+            pictures.append(f"![{exp.name}: {png.stem}](img/experiments/{dest.name})")
+        start, end = doc_markers(exp.name)
+        block = "\n".join([start, "", f"*Generated {when} from `{out}` by `scripts/sweep.py --docs`.*", *body, "",
+                           *pictures, "", end])
+        i, j = text.index(start), text.index(end) + len(end)
+        text = text[:i] + block + text[j:]
+    tmp = doc.with_name(doc.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(doc)

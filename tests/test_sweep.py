@@ -215,10 +215,22 @@ def test_rerun_runs_nothing_and_a_new_model_reruns_only_the_lpac_jobs(tiny, loca
     shutil.copytree(local_run, out)
     model = shutil.copy(tiny["model"], tmp_path / "copy.pt")     # the key is the content, not the path
     before = {f: f.stat().st_mtime_ns for f in (out / "results").rglob("*.npz")}
-    again = sweep(tmp_path, tiny["experiment"], "--model", model, "--workers", "1", "--out", out)
+    doc = tmp_path / "docs" / "experiments.md"
+    doc.parent.mkdir()
+    doc.write_text("# Experiments\n\nbefore\n<!-- sweep:tiny -->\nnot run yet\n<!-- /sweep:tiny -->\nafter\n")
+    again = sweep(tmp_path, tiny["experiment"], "--model", model, "--workers", "1", "--out", out, "--docs", doc)
     assert "jobs to run" not in again.stdout
     assert last_kv(again)["ran"] == "0" and last_kv(again)["resumed"] == "8"
     assert {f: f.stat().st_mtime_ns for f in (out / "results").rglob("*.npz")} == before
+    # --docs: the table and the plots between the experiment's markers, the rest of the file kept
+    text = doc.read_text()
+    table = (out / "tiny" / "table.md").read_text().splitlines()
+    header = next(line for line in table if line.startswith("| "))
+    assert text.startswith("# Experiments\n\nbefore\n<!-- sweep:tiny -->") and text.endswith("<!-- /sweep:tiny -->\nafter\n")
+    assert header in text and "not run yet" not in text
+    pngs = sorted(p.name for p in (out / "tiny").glob("*.png"))
+    assert pngs and all(f"(img/experiments/tiny_{n})" in text and (doc.parent / "img" / "experiments" / f"tiny_{n}").is_file()
+                        for n in pngs)
 
     random_model(Path(model), seed=1)                            # the same file, new weights
     kv = last_kv(sweep(tmp_path, tiny["experiment"], "--model", model, "--workers", "1", "--out", out))
@@ -273,6 +285,8 @@ def test_bad_input_is_one_line_before_anything_is_written(tiny, tmp_path):
         ([bad_ctrl], "controllers ['ccvt', 'cvt'] must be a list of"),
         ([tiny["experiment"], "--model", tiny["model"], "--envs", "0"], "--envs must be >= 1"),
         ([tiny["experiment"], "--model", tiny["model"], "--workers", "zero"], "invalid int value"),
+        ([tiny["experiment"], "--model", tiny["model"], "--docs", a_file], "--docs: "),        # no markers
+        ([tiny["experiment"], "--model", tiny["model"], "--docs", tmp_path / "none.md"], "--docs: "),
     ]
     for argv, message in cases:
         r = sweep(tmp_path, *argv, "--out", out, check=False)
