@@ -47,10 +47,13 @@ def child(k: int, n: int, folder: Path, lean: bool) -> None:
         most = max(most, seen)
         if saw_all is None and seen >= n:
             saw_all = time.time()
-    (folder / f"{k}.json").write_text(json.dumps({"k": k, "most": most, "started": started, "saw_all": saw_all}))
+    import psutil
+    ports = sorted({c.laddr.port for c in psutil.Process().net_connections(kind="udp4") if c.laddr})
+    (folder / f"{k}.json").write_text(json.dumps({"k": k, "most": most, "started": started, "saw_all": saw_all,
+                                                  "udp_ports": ports}))
 
 
-def probe(n: int, window_s: float, server: bool, lean: bool) -> dict:
+def probe(n: int, window_s: float, server: bool, lean: bool, stagger_s: float = 0.0) -> dict:
     claim = ros_env.free_domain_id()
     env = ros_env.ros_environment(int(claim))
     folder = Path(tempfile.mkdtemp(prefix=f"discovery_probe_{n}_"))
@@ -73,6 +76,7 @@ def probe(n: int, window_s: float, server: bool, lean: bool) -> dict:
                 finally:
                     os._exit(code)       # skips the participant's destructor, which can hang at exit
             pids.append(pid)
+            time.sleep(stagger_s)
         while sum((folder / f"{k}.ready").exists() for k in range(n)) < n and time.time() - t0 < 600:
             time.sleep(0.5)
         up_s = time.time() - t0
@@ -102,7 +106,8 @@ def probe(n: int, window_s: float, server: bool, lean: bool) -> dict:
     return {"n": n, "nodes": "lean" if lean else "full", "up_s": round(up_s, 1), "reported": len(rows), "saw_all": len(full),
             "last_saw_all_s": round(full[-1], 1) if len(full) == n else None,
             "median_seen": most[len(most) // 2] if most else 0,
-            "isolated": [r["k"] for r in rows if r["most"] <= 1], "folder": str(folder)}
+            "isolated": [r["k"] for r in rows if r["most"] <= 1], "folder": str(folder),
+            "isolated_ports": {r["k"]: r["udp_ports"] for r in rows if r["most"] <= 1}}
 
 
 def main(argv=None) -> int:
@@ -114,13 +119,14 @@ def main(argv=None) -> int:
                     help="lean: no parameter or type-description services, no rosout; both: full and lean "
                          "alternating --repeats times per count, and their ratio of times to all-seen-all")
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--stagger-s", type=float, default=0.0, help="pause between two children's starts")
     args = ap.parse_args(argv)
     try:
         counts = [int(c) for c in args.participants.split(",")]
     except ValueError:
         ap.error(f"--participants: expected comma-separated integers, got {args.participants!r}")
-    if any(c < 2 or c > 400 for c in counts) or not args.window_s > 0:
-        ap.error("--participants must be in 2..400 and --window-s > 0")
+    if any(c < 2 or c > 400 for c in counts) or not args.window_s > 0 or not 0 <= args.stagger_s <= 10:
+        ap.error("--participants must be in 2..400, --window-s > 0 and --stagger-s in 0..10")
     import importlib
     for module in ("rclpy", "std_msgs.msg"):     # before the forks, so each child starts warm; never initialised here
         importlib.import_module(module)
@@ -129,7 +135,7 @@ def main(argv=None) -> int:
     for n in counts:
         for _ in range(max(1, args.repeats)):
             for lean in kinds:
-                r = probe(n, args.window_s, args.server, lean)
+                r = probe(n, args.window_s, args.server, lean, args.stagger_s)
                 print(json.dumps(r), flush=True)
                 times[lean].append(r["last_saw_all_s"])
                 last = r
