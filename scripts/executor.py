@@ -25,6 +25,7 @@ import re
 import signal
 import sys
 import tempfile
+import threading
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -130,21 +131,41 @@ class _Closing:
         self.ex.close()
 
 
+class _Stopped(KeyboardInterrupt):
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum, frame):
+    raise _Stopped(signum)
+
+
 def run_writing(ex, fn: Callable, jobs: list, write: Callable, desc: str, unit: str = "it") -> int:
     """Run ``jobs`` on ``ex`` and ``write(job, result)`` each as it finishes, under a tqdm bar;
-    returns how many were written.  Ctrl-C: one line, exit status 130, what was written kept."""
+    returns how many were written.  Ctrl-C or SIGTERM: one line, exit status 130 or 143, what was
+    written kept, the pool's workers stopped.  Both signals are caught here even when the process
+    started with them ignored (``nohup ... &`` from a script ignores SIGINT), so ``kill -INT`` and
+    ``kill`` of a background sweep stop it cleanly."""
     from tqdm import tqdm
     done = 0
+    signals = (signal.SIGINT, signal.SIGTERM)
+    main = threading.current_thread() is threading.main_thread()
+    previous = {s: signal.signal(s, _stop) for s in signals} if main else {}
     try:
         with tqdm(total=len(jobs), desc=desc, unit=unit, file=sys.stderr) as bar:
             for job, result in ex.run(fn, jobs):
                 write(job, result)
                 done += 1
                 bar.update(1)
-    except KeyboardInterrupt:
-        print(f"\ninterrupted: {done} of {len(jobs)} jobs finished and kept; rerun the same command to resume",
-              file=sys.stderr)
-        raise SystemExit(130) from None
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"\ninterrupted ({signal.Signals(signum).name}): {done} of {len(jobs)} jobs finished and kept; "
+              f"rerun the same command to resume", file=sys.stderr)
+        raise SystemExit(128 + signum) from None
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return done
 
 

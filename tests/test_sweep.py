@@ -414,22 +414,36 @@ def test_position_noise_is_refused_on_the_ros_stack():
     refuse_on_ros(load_config(TINY))
 
 
-def test_ctrl_c_stops_the_sweep_in_one_line_and_a_rerun_finishes_it(tiny, local_run, tmp_path):
-    """SIGINT to the sweep (as Ctrl-C sends to its process group): no traceback, status 130, the jobs
-    it had finished kept, its workers gone; the rerun runs only the rest and equals the whole run."""
+def _as_a_background_job():
+    """What `nohup CMD &` from a script leaves a process: SIGINT and SIGHUP ignored."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("how", ["ctrl_c_to_the_group", "sigterm_to_a_background_sweep"])
+def test_ctrl_c_stops_the_sweep_in_one_line_and_a_rerun_finishes_it(tiny, local_run, tmp_path, how):
+    """SIGINT to the sweep (as Ctrl-C sends to its process group), or SIGTERM to the PID of a sweep
+    started in the background (SIGINT ignored): no traceback, status 130 or 143, the jobs it had
+    finished kept, its workers gone; the rerun runs only the rest and equals the whole run."""
     import signal
     out = tmp_path / "out"
     (tmp_path / "tmp").mkdir()
     env = os.environ | PARALLEL_ENV | {"TMPDIR": str(tmp_path / "tmp")}
+    background = how == "sigterm_to_a_background_sweep"
     run = subprocess.Popen([sys.executable, "scripts/sweep.py", str(tiny["experiment"]), "--model", str(tiny["model"]),
                             "--workers", "2", "--out", str(out)], cwd=ROOT, env=env, start_new_session=True,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           preexec_fn=_as_a_background_job if background else None)
     try:
         deadline = time.monotonic() + 240
         while not (out / "results").exists() or not list((out / "results").rglob("*.npz")):
             assert run.poll() is None and time.monotonic() < deadline, run.communicate()[1][-3000:]
             time.sleep(0.05)
-        os.killpg(run.pid, signal.SIGINT)         # the whole group, as a terminal's Ctrl-C does
+        if background:
+            os.kill(run.pid, signal.SIGTERM)      # `kill PID`: the sweep alone, it stops its workers
+        else:
+            os.killpg(run.pid, signal.SIGINT)     # the whole group, as a terminal's Ctrl-C does
         stdout, stderr = run.communicate(timeout=60)
     finally:
         if run.poll() is None:
@@ -438,9 +452,10 @@ def test_ctrl_c_stops_the_sweep_in_one_line_and_a_rerun_finishes_it(tiny, local_
     kept = len(list((out / "results").rglob("*.npz")))
     if run.returncode == 0:
         pytest.skip("the sweep finished before the interrupt reached it")
-    assert run.returncode == 130, stderr[-3000:]
+    assert run.returncode == (143 if background else 130), stderr[-3000:]
     assert "Traceback" not in stderr, stderr[-3000:]
-    assert "interrupted:" in stderr and "rerun the same command to resume" in stderr
+    assert f"interrupted ({'SIGTERM' if background else 'SIGINT'}):" in stderr, stderr[-3000:]
+    assert "rerun the same command to resume" in stderr
     deadline = time.monotonic() + 20              # no worker of the group is left (they may take a moment)
     while _group_alive(run.pid):
         assert time.monotonic() < deadline, subprocess.run(["ps", "-o", "pid,stat,args", "-g", str(run.pid)],
