@@ -22,8 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from scripts import ros_env  # noqa: E402
+from scripts import ros_env
 
 TOPIC = "/probe"
 
