@@ -149,7 +149,9 @@ def test_a_run_publishes_well_formed_grids_and_markers_at_the_robots(tmp_path):
     shm_before = _shm()
     try:
         assert probe.stdout.readline().strip() == "ready"
-        _launch(tmp_path / "run", config, "dcvt", steps, robots=robots, domain=domain, timeout=300)
+        # paced, so the run outlasts the probe's discovery of world_sim (unpaced, 2 of 5 runs ended first)
+        _launch(tmp_path / "run", config, "dcvt", steps, extra=("--max-rate-hz", "4"), robots=robots, domain=domain,
+                timeout=300)
         time.sleep(1.0)
     finally:
         probe.send_signal(signal.SIGTERM)
