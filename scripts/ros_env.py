@@ -130,8 +130,8 @@ def domains_spanned(domain_id: int, participants: int) -> range:
 def participants_present(domain_id: int, max_participants: int = 32) -> bool:
     """True if a DDS participant holds one of the domain's first unicast metatraffic ports on
     127.0.0.1 (7410 + 250 id + 2 k): someone is in the domain, whether or not its names are known yet."""
-    base = 7410 + 250 * domain_id
-    return any(_port_taken(base + 2 * k) for k in range(max_participants))
+    base = PORT_BASE + DOMAIN_GAIN * domain_id + METATRAFFIC_OFFSET
+    return any(_port_taken(base + PARTICIPANT_GAIN * k) for k in range(max_participants))
 
 
 def free_domain_id(rng: random.Random | None = None) -> DomainClaim:
