@@ -92,6 +92,11 @@ def host_participants(r: Resolved) -> int:
     return sum(p.netns is None for p in r.processes) + (r.spec.discovery == "server")
 
 
+# Simple discovery on one host: 130 probe participants dropped 12 M discovery datagrams in 100 s (full
+# socket buffers) and had not all met after 60 s; 60 met in 9 s (docs/ros_stack.md).
+SIMPLE_DISCOVERY_ADVISED = 100
+
+
 def check_participants(r: Resolved, env: dict) -> None:
     """Refuse a run with more participants than the DDS profile lets discover each other: past the
     limit Fast DDS starts the extra processes alone, and the run would wait out its start timeout."""
@@ -106,6 +111,10 @@ def check_participants(r: Resolved, env: dict) -> None:
     if limit is not None and n > limit:
         raise LaunchError(f"refusing to start: {n} DDS participants on this host, but the profile {profile} lets "
                           f"at most {limit} discover each other (maxInitialPeersRange and mutation_tries + 1)")
+    if r.spec.discovery == "simple" and n > SIMPLE_DISCOVERY_ADVISED:
+        print(f"launch_swarm: warning: {n} DDS participants with simple discovery: past about "
+              f"{SIMPLE_DISCOVERY_ADVISED} on one host it may not converge (docs/ros_stack.md, \"Participants per "
+              f"host\"); --discovery server started 128 robots in 84 s", file=sys.stderr, flush=True)
 
 
 def lan_environments(r: Resolved, env: dict) -> dict:

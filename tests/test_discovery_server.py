@@ -37,3 +37,28 @@ def test_the_discovery_option_is_checked_before_anything_starts(tmp_path, small_
     with pytest.raises(LaunchError, match="--discovery: server runs on 127.0.0.1"):
         resolve(spec)
     assert not (tmp_path / "out").exists() and "ROS_DISCOVERY_SERVER" not in os.environ
+
+
+def test_the_server_receives_only_on_loopback(tmp_path):
+    """The tool ignores FASTRTPS_DEFAULT_PROFILES_FILE; without its own profile it bound 0.0.0.0:PORT
+    and 0.0.0.0:7411.  With config/fastdds_discovery_server.xml it is a SERVER on 127.0.0.1 only (but
+    for the rmw-style send-only sockets that test_loopback_sockets also allows)."""
+    pytest.importorskip("rclpy")
+    from scripts import ros_env
+    from scripts.swarm.discovery import DiscoveryServer
+    from tests.test_loopback_sockets import LOOPBACK, bound_inet_sockets, off_loopback
+    with ros_env.free_domain_id() as domain:
+        server = DiscoveryServer(tmp_path / "discovery_server.log", ros_env.ros_environment(domain))
+        address = server.start()
+        try:
+            bound, _ = bound_inet_sockets(server.popen.pid)
+        finally:
+            exit_record = server.stop()
+    port = int(address.rsplit(":", 1)[1])
+    listing = "\n".join("  %s %s:%d -> %s" % s for s in bound)
+    assert ("udp", "127.0.0.1", port, "0.0.0.0:0") in bound, listing
+    assert not off_loopback(bound), f"the server binds a receiving socket outside 127.0.0.1:\n{listing}"
+    assert all(s[1] in LOOPBACK for s in bound if s[2] == port or 7400 <= s[2] < 7650), listing
+    log = (tmp_path / "discovery_server.log").read_text()
+    assert "Participant Type:   SERVER" in log, log
+    assert exit_record["returncode"] == 0 and not exit_record["killed"], exit_record

@@ -23,6 +23,7 @@ import pytest
 
 from tests.stack_helpers import REPO, _alive, _launch, _leaked_shm, _reap, _shm
 from scripts import launch_swarm, ros_env
+from scripts.swarm.spec import LaunchSpec, resolve
 from scripts.swarm import domain, shm, supervisor
 from world_sim.config import load_config
 
@@ -423,3 +424,15 @@ def test_launch_spec_round_trips_and_builds_each_nodes_params_once(tmp_path, sma
     assert {k: robot.params[k] for k in ("controller", "model_path", "run_dir", "trace_inputs")} == \
         {"controller": "dcvt", "model_path": "", "run_dir": str(r.out), "trace_inputs": False}
     assert r.processes[1].params["state_file"] == str(r.out / "dual_state.json")
+
+
+def test_simple_discovery_past_a_hundred_participants_warns_and_the_server_does_not(tmp_path, small_config, capsys):
+    env = launch_swarm.environment()
+    for discovery, robots, warned in (("simple", 100, True), ("simple", 90, False), ("server", 100, False)):
+        spec = LaunchSpec(robots, 5, "dcvt", "fair", str(tmp_path / f"out_{discovery}_{robots}"),
+                          config=str(small_config), discovery=discovery)
+        launch_swarm.check_participants(resolve(spec), env)
+        err = capsys.readouterr().err
+        assert ("participants with simple discovery" in err) == warned, (discovery, robots, err)
+        assert not warned or "103 DDS participants" in err, err
+        assert not (tmp_path / f"out_{discovery}_{robots}").exists()

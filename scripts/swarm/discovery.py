@@ -3,7 +3,8 @@
 Simple discovery has every participant meet every other (O(N^2) announcements); with a server each
 node talks to the server only, and learns just the endpoints it shares topics with.  The launcher
 starts ``fast-discovery-server`` (the binary behind ``fastdds discovery``, shipped in the wheel) on a
-free UDP port of 127.0.0.1 before any node, gives every node ``ROS_DISCOVERY_SERVER=127.0.0.1:PORT``,
+free UDP port of 127.0.0.1 before any node, with config/fastdds_discovery_server.xml (every receiving
+socket on 127.0.0.1), gives every node ``ROS_DISCOVERY_SERVER=127.0.0.1:PORT``,
 and stops it by PID (SIGINT: it shuts down cleanly) after the nodes.
 
 What a client sees: only the endpoints of the topics it uses, which is all our nodes ask the graph
@@ -24,6 +25,7 @@ from scripts.swarm.spec import LaunchError
 
 BINARY = "fast-discovery-server"
 READY = "Server is running"
+PROFILE_TEMPLATE = Path(__file__).resolve().parents[2] / "config" / "fastdds_discovery_server.xml"
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -45,8 +47,12 @@ class DiscoveryServer:
         if not exe.exists():
             raise LaunchError(f"--discovery server: {exe} not found (the Fast DDS wheel ships it)")
         port = free_udp_port()
+        # the tool ignores FASTRTPS_DEFAULT_PROFILES_FILE: without its own profile it binds 0.0.0.0
+        profile = self.log.with_name("discovery_server.xml")
+        profile.write_text(PROFILE_TEMPLATE.read_text().replace("@PORT@", str(port)))
         with open(self.log, "w") as f:
-            self.popen = subprocess.Popen([str(exe), "-i", "0", "-l", "127.0.0.1", "-p", str(port)], env=self.env,
+            self.popen = subprocess.Popen([str(exe), "-i", "0", "-l", "127.0.0.1", "-p", str(port), "-x", str(profile)],
+                                          env=self.env,
                                           stdout=f, stderr=subprocess.STDOUT, preexec_fn=set_parent_death_signal)
         deadline = time.monotonic() + self.start_timeout_s
         while READY not in self.log.read_text():
