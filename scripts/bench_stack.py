@@ -16,7 +16,8 @@ the same config: the cost of a step does not depend on the weights) and reports:
   CPU           per step: world_sim's and a robot's (median; all threads, and its main thread alone:
                 the rest is DDS's threads)
 --beacons cells,all runs each N with the partitioned beacons and with the old all-to-all topic in the
-same call; --world-scale scales the world side with sqrt(N / 32) (the density of 32 robots).
+same call (--discovery simple,server and --node-services on,off likewise); --world-scale scales the
+world side with sqrt(N / 32) (the density of 32 robots).
 Writes OUT/bench.md and OUT/bench.json; the last line is key=value.
 
     python scripts/bench_stack.py --robots 32,64,128 --beacons cells,all --world-scale --steps 30
@@ -67,12 +68,14 @@ def _per_step(io: list, *keys) -> float:
 
 
 def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "",
-              beacons: str | None = None, config: str | None = None, node_services: str = "on") -> dict:
+              beacons: str | None = None, config: str | None = None, node_services: str = "on",
+              discovery: str | None = None) -> dict:
+    discovery = discovery or args.discovery.split(",")[0]
     out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
     spec = LaunchSpec(n, args.steps, args.controller, "fair", str(out), overwrite=True, config=config or args.config,
                       model=model if args.controller == "lpac" else None, spawn=args.spawn, no_progress=True,
-                      gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons, discovery=args.discovery,
+                      gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons, discovery=discovery,
                       node_services=None if node_services == "on" else node_services)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
@@ -106,7 +109,7 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            # share of all cores busy in our processes during the steady steps (1.0: CPU-bound)
            "cpu_busy": sum(cpu.values()) * s["steps_per_s"] / 1e3 / os.cpu_count(),
            "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
-    row["controller"], row["discovery"] = args.controller, args.discovery
+    row["controller"], row["discovery"] = args.controller, discovery
     if args.controller == "dcvt":
         row["exact"] = equals_episode(out, config or args.config, n, args.steps)
     print(json.dumps(row), flush=True)
@@ -157,7 +160,9 @@ def main():
     ap.add_argument("--out", default="runs/bench_stack")
     ap.add_argument("--controller", default="lpac", choices=("lpac", "dcvt"),
                     help="dcvt: a run that must equal the in-process Episode bit for bit (checked, 'exact')")
-    ap.add_argument("--discovery", default="simple", choices=("simple", "server"))
+    ap.add_argument("--discovery", default="simple", help="comma-separated: simple (every participant meets "
+                    "every other) and/or server (a Fast DDS Discovery Server on 127.0.0.1), e.g. simple,server: "
+                    "each N with both, in one call")
     ap.add_argument("--beacons", default="cells", help="comma-separated beacon modes to run for each N "
                     "(cells: partitioned, the default; all: the one all-to-all topic), e.g. cells,all")
     ap.add_argument("--node-services", default="on", help="comma-separated: on (the nodes' parameter and "
@@ -177,6 +182,9 @@ def main():
     services = [m.strip() for m in args.node_services.split(",") if m.strip()]
     if not services or set(services) - {"on", "off"}:
         raise SystemExit(f"bench_stack: --node-services takes on and/or off, got {args.node_services!r}")
+    discoveries = [m.strip() for m in args.discovery.split(",") if m.strip()]
+    if not discoveries or set(discoveries) - {"simple", "server"}:
+        raise SystemExit(f"bench_stack: --discovery takes simple and/or server, got {args.discovery!r}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from robot_node.lpac import LpacPolicy
@@ -204,9 +212,12 @@ def main():
             continue
         for mode in modes:
             for svc in services:
-                tag = f"_{mode}" if services == ["on"] else f"_{mode}_services_{svc}"
-                rows.append(bench_one(n, args, model, tag=tag, beacons=mode, config=sized.get(n), node_services=svc))
-                rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+                for disc in discoveries:
+                    tag = f"_{mode}" + ("" if services == ["on"] else f"_services_{svc}") + \
+                        ("" if len(discoveries) == 1 else f"_{disc}")
+                    rows.append(bench_one(n, args, model, tag=tag, beacons=mode, config=sized.get(n), node_services=svc,
+                                          discovery=disc))
+                    rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
     if args.compare_viz:
         (out / "bench_viz.json").write_text(json.dumps(rows, indent=2))
         print("| robots | steps/s viz off (runs) | steps/s viz on (runs) | on / off |\n|---|---|---|---|")
@@ -218,15 +229,15 @@ def main():
             f"viz_ratio_{r['robots']}={r['ratio']:.3f}" for r in rows))
         return
     (out / "bench.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| robots | beacons | node services | steps/s | round median / p99 (ms) | beacon median (ms) | mean degree | "
+    lines = ["| robots | beacons | node services | discovery | steps/s | round median / p99 (ms) | beacon median (ms) | mean degree | "
              "beacons in / msgs in / msgs out per robot-step | discovery (s) | CPU per step: world_sim / robot "
              "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
     for r in rows:
-        lines.append(f"| {r['robots']} | {r['beacons']} | {r['node_services']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
+        lines.append(f"| {r['robots']} | {r['beacons']} | {r['node_services']} | {r['discovery']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
                      f"{f(r['round_p99_ms'])} | {r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | "
                      f"{r['beacons_in_per_step']:.1f} / {r['msgs_in_per_step']:.1f} / {r['msgs_out_per_step']:.1f} | "
                      f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "
