@@ -229,7 +229,8 @@ def main():
             f"viz_ratio_{r['robots']}={r['ratio']:.3f}" for r in rows))
         return
     (out / "bench.json").write_text(json.dumps(rows, indent=2))
-    lines = ["| robots | beacons | node services | discovery | steps/s | round median / p99 (ms) | beacon median (ms) | mean degree | "
+    lines = ["| robots | beacons | node services | discovery | steps/s | round median / p99 (ms) | beacon median (ms) | "
+             "mean degree | "
              "beacons in / msgs in / msgs out per robot-step | discovery (s) | CPU per step: world_sim / robot "
              "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -237,7 +238,8 @@ def main():
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
     for r in rows:
-        lines.append(f"| {r['robots']} | {r['beacons']} | {r['node_services']} | {r['discovery']} | {r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
+        lines.append(f"| {r['robots']} | {r['beacons']} | {r['node_services']} | {r['discovery']} | "
+                     f"{r['steps_per_s']:.2f} | {f(r['round_median_ms'])} / "
                      f"{f(r['round_p99_ms'])} | {r['beacon_median_ms']:.1f} | {r['mean_degree']:.2f} | "
                      f"{r['beacons_in_per_step']:.1f} / {r['msgs_in_per_step']:.1f} / {r['msgs_out_per_step']:.1f} | "
                      f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "

@@ -7,10 +7,11 @@ For each count n it claims a free domain, forks n children from this process (wh
 but never initialised it, as the launcher's fork server does), and each child starts one node with a
 publisher and a subscription on /probe.  After the last child is up it waits --window-s, then every
 child reports the most /probe publishers it ever saw and when it first saw all n.  A child that saw
-only its own is isolated: nobody discovered it; ``lost`` counts peers a child saw and then lost
-again (a lease that ran out under load, say), and ``median_timeline_5s`` is how many it saw, every 5 s.  --server runs the Fast DDS discovery server
-(scripts/swarm/discovery.py) and makes every child its client.  The profile is the project's
-(COVERAGE_DDS_PROFILE picks another).  Every child is stopped by PID; the last line is key=value.
+only its own is isolated: nobody discovered it.  Also: ``lost``, the peers a child saw and then lost
+again (a lease that ran out under load, say); ``udp_drops``, the datagrams the kernel dropped at the
+children's full sockets over their life; ``median_timeline_5s``, how many a child saw, every 5 s.
+--server runs the Fast DDS discovery server (scripts/swarm/discovery.py) and makes every child its
+client.  The profile is the project's (COVERAGE_DDS_PROFILE picks another).  Every child is stopped by PID; the last line is key=value.
 """
 from __future__ import annotations
 
@@ -72,8 +73,8 @@ def child(k: int, n: int, folder: Path, lean: bool) -> None:
     ports = sorted({c.laddr.port for c in psutil.Process().net_connections(kind="udp4") if c.laddr})
     drops = udp_drops(set(ports))
     (folder / f"{k}.json").write_text(json.dumps({"k": k, "most": most, "final": seen, "lost_at": lost_at[:1000],
-                                                  "started": started, "saw_all": saw_all, "udp_ports": ports, "udp_drops": drops,
-                                                  "timeline_5s": timeline}))
+                                                  "started": started, "saw_all": saw_all, "udp_ports": ports,
+                                                  "udp_drops": drops, "timeline_5s": timeline}))
 
 
 def probe(n: int, window_s: float, server: bool, lean: bool, stagger_s: float = 0.0) -> dict:
@@ -174,7 +175,8 @@ def main(argv=None) -> int:
         full, lean = statistics.median(times[False]), statistics.median(times[True])
         tail = f" full_all_seen_s={full:.1f} lean_all_seen_s={lean:.1f} lean_over_full={lean / full:.2f}"
     print(f"participants={last['n']} saw_all={last['saw_all']} isolated={len(last['isolated'])} "
-          f"median_seen={last['median_seen']} lost={last['lost']} udp_drops={sum(last['udp_drops'].values())} up_s={last['up_s']}{tail}")
+          f"median_seen={last['median_seen']} lost={last['lost']} udp_drops={sum(last['udp_drops'].values())} "
+          f"up_s={last['up_s']}{tail}")
     return 0
 
 
