@@ -50,3 +50,52 @@ def test_polygons_tile_the_world_and_match_the_pixel_cells():
 def test_coincident_robots_share_their_cell():
     polys = voronoi_polygons(np.array([[10.0, 10.0], [10.0, 10.0], [50.0, 50.0]]), 64.0)
     assert np.allclose(polys[0], polys[1]) and abs(_area(polys[0]) + _area(polys[2]) - 64.0 ** 2) < 1e-6
+
+
+def _plain_clip(poly, normal, offset):
+    """Sutherland-Hodgman as cells.py had it, without the shortcut."""
+    side = poly @ normal - offset
+    out = []
+    for k in range(len(poly)):
+        a, b = poly[k], poly[(k + 1) % len(poly)]
+        sa, sb = side[k], side[(k + 1) % len(poly)]
+        if sa <= 0:
+            out.append(a)
+        if (sa < 0 < sb) or (sb < 0 < sa):
+            out.append(a + (b - a) * (sa / (sa - sb)))
+    return np.array(out, np.float64).reshape(-1, 2)
+
+
+def _all_pairs_polygons(p: np.ndarray, size_m: float) -> list[np.ndarray]:
+    """The plain O(N^2) construction, every bisector clipped in index order (what cells.py did)."""
+    square = np.array([[0.0, 0.0], [size_m, 0.0], [size_m, size_m], [0.0, size_m]])
+    sq = (p ** 2).sum(axis=1)
+    cells = []
+    for i in range(len(p)):
+        poly = square
+        for j in range(len(p)):
+            normal = 2.0 * (p[j] - p[i])
+            if j != i and normal.any():
+                poly = _plain_clip(poly, normal, sq[j] - sq[i])
+        cells.append(poly)
+    return cells
+
+
+def _vertices(poly: np.ndarray) -> np.ndarray:
+    """A polygon's distinct vertices, rounded to 1 um and sorted: its shape whatever the clip order."""
+    return np.unique(np.round(poly, 6), axis=0)
+
+
+def test_nearest_first_clipping_gives_the_all_pairs_polygons():
+    rng = np.random.default_rng(11)
+    for n, size_m in ((2, 64.0), (9, 100.0), (64, 1448.0), (128, 2048.0)):
+        p = rng.uniform(0, size_m, (n, 2))
+        p[: n // 4, 0] = 0.0                                       # robots on the border
+        p[n // 4: n // 2] = np.round(p[n // 4: n // 2] / 64) * 64   # on a lattice: ties on bisectors
+        if n > 3:
+            p[3] = p[2]                                            # two robots on one point
+        fast, plain = voronoi_polygons(p, size_m), _all_pairs_polygons(p, size_m)
+        assert len(fast) == len(plain) == n
+        for i, (a, b) in enumerate(zip(fast, plain)):
+            assert abs(_area(a) - _area(b)) <= 1e-9 * size_m ** 2, (n, i)
+            assert np.array_equal(_vertices(a), _vertices(b)), (n, i, a, b)

@@ -2,8 +2,10 @@
 
 A cell is the square world clipped by every bisector half-plane |x - p_i|^2 <= |x - p_j|^2, i.e.
 2 (p_j - p_i) . x <= |p_j|^2 - |p_i|^2: the exact continuous cell, whose pixels are the ones
-``geometry.cell_intervals`` assigns to robot i (up to ties on the bisectors).  O(N^2) per call:
-meant for drawing, not for the control loop.
+``geometry.cell_intervals`` assigns to robot i (up to ties on the bisectors).  Meant for drawing, not
+for the control loop: world_sim's /viz markers call it about once a second.  Each cell is clipped by
+the nearest robots first, and a robot farther than twice the cell's reach cannot cut it, so a call
+costs about N times a cell's neighbours, not N^2 clips.
 """
 from __future__ import annotations
 
@@ -15,6 +17,8 @@ def _clip(poly: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
     if len(poly) == 0:
         return poly
     side = poly @ normal - offset
+    if (side <= 0).all():
+        return poly                      # nothing to cut: the loop below would copy every vertex
     out = []
     for k in range(len(poly)):
         a, b = poly[k], poly[(k + 1) % len(poly)]
@@ -32,12 +36,26 @@ def voronoi_polygons(positions_m: np.ndarray, size_m: float) -> list[np.ndarray]
     p = np.asarray(positions_m, np.float64).reshape(-1, 2)
     square = np.array([[0.0, 0.0], [size_m, 0.0], [size_m, size_m], [0.0, size_m]])
     sq = (p ** 2).sum(axis=1)
+    distance = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=-1))
+    # Nearest robots first: they shrink the cell fastest.  A vertex within `reach` of p_i is on i's side
+    # of the bisector with p_j when reach < |p_j - p_i| / 2, so once the next robot is farther than
+    # twice the reach, no later one can cut the cell (the slack covers rounding).
+    slack = 1e-6 * max(1.0, float(size_m))
     cells = []
     for i in range(len(p)):
-        poly = square
-        for j in range(len(p)):
+        poly, reach = square, _reach(square, p[i])
+        for j in np.argsort(distance[i], kind="stable"):
+            if distance[i, j] > 2.0 * (reach + slack):
+                break
             normal = 2.0 * (p[j] - p[i])
             if j != i and normal.any():
-                poly = _clip(poly, normal, sq[j] - sq[i])
+                clipped = _clip(poly, normal, sq[j] - sq[i])
+                if clipped is not poly:
+                    poly, reach = clipped, _reach(clipped, p[i])
         cells.append(poly)
     return cells
+
+
+def _reach(poly: np.ndarray, centre: np.ndarray) -> float:
+    """The largest distance from ``centre`` to a vertex of the convex polygon (its farthest point)."""
+    return float(np.sqrt(((poly - centre) ** 2).sum(axis=1).max())) if len(poly) else 0.0
