@@ -278,3 +278,23 @@ def test_real_time_steps_on_the_timer_with_the_latest_commands_and_drops_a_silen
     assert np.array_equal(s1.positions_m[1], [256.0, 20.0])
     core.on_timer(1.2)
     assert core.book.died == {1: 1} and not states(core.on_rate_timer(1.5))[0].live[1]
+
+
+def test_a_slow_start_logs_every_ten_seconds_which_side_of_discovery_lags():
+    from world_sim.effects import LogLine
+    from world_sim.sim_core import WAITING_LOG_EVERY_S
+    cfg = small_cfg()
+    n = cfg.robots.num_robots
+    core = SimCore(cfg, RID, 100.0)
+    core.on_status(status(0), 100.0)
+    ends = Endpoints([1] * n, [1] * n, [1] * (n - 1) + [0], n, info_subscribers=1)
+
+    def lines(now):
+        return [e.text for e in core.on_timer(now, ends) if isinstance(e, LogLine)]
+    assert lines(100.0 + WAITING_LOG_EVERY_S - 0.1) == []
+    logged = lines(100.0 + WAITING_LOG_EVERY_S)
+    assert logged == [f"waiting 10 s: 1 of {n} robots ready; matched cmd_vel {n}/{n}, pose {n}/{n}, "
+                      f"observation {n - 1}/{n}, tick readers {n}, world info readers 1"], logged
+    assert lines(100.0 + 1.5 * WAITING_LOG_EVERY_S) == []                # once per period
+    assert len(lines(100.0 + 2 * WAITING_LOG_EVERY_S)) == 1
+    assert not core.started

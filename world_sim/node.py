@@ -124,7 +124,8 @@ class WorldSimNode(Node):
                              [p.get_subscription_count() for p in self.pub_obs], self.pub_tick.get_subscription_count(),
                              self.cfg.runtime.record and any(
                                  (i.node_namespace, i.node_name) == ("/", BAG_NODE)
-                                 for i in self.get_subscriptions_info_by_topic(rc.TICK)))
+                                 for i in self.get_subscriptions_info_by_topic(rc.TICK)),
+                             self.pub_info.get_subscription_count())
         return core.on_timer(time.monotonic(), ends, self._has_own_publisher)
 
     # -- effects -------------------------------------------------------------------------------------

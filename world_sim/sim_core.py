@@ -48,6 +48,7 @@ from .stepper import WorldStepper
 
 MAX_COMMAND_SPEED_FACTOR = 1.0 + 1e-9     # commands above v_max (beyond rounding) are dropped and counted
 PUBLISHER_GRACE_S = 3.0                   # the graph may learn a new node's name after its first message
+WAITING_LOG_EVERY_S = 10.0                # period of the start-up "waiting" log line
 
 
 @dataclass
@@ -70,6 +71,7 @@ class Endpoints:
     obs_subscribers: list             # per robot: subscribers of /<ns>/observation
     tick_subscribers: int
     bag_subscribed: bool = False      # the node /bag_recorder subscribes to /world/tick (runtime.record)
+    info_subscribers: int | None = None   # readers matched to /world/info (logged while waiting; None: unknown)
 
 
 @dataclass
@@ -104,6 +106,7 @@ class SimCore:
         self.world = WorldStepper.from_setup(self.setup)
         self.book = Lockstep(n, rt.step_timeout_s, rt.first_step_timeout_s)
         self.t_created = self.now
+        self.waiting_logged = self.now       # the first waiting line comes WAITING_LOG_EVERY_S after creation
         self.started = False
         self.discovery_s = None
         self.ready: set[int] = set()
@@ -131,6 +134,15 @@ class SimCore:
         if i not in self.external:
             return True
         return i in self.external_pose and now - self.external_pose[i][1] <= self.cfg.runtime.external_timeout_s
+
+    def _waiting(self, now: float, e: Endpoints) -> str:
+        """Where the start-up stands: ready robots and matched endpoints (which side of discovery lags)."""
+        def count(values):
+            return f"{sum(c >= 1 for c in values)}/{len(values)}"
+        info = "" if e.info_subscribers is None else f", world info readers {e.info_subscribers}"
+        return (f"waiting {now - self.t_created:.0f} s: {len(self.ready)} of {self.n} robots ready; matched "
+                f"cmd_vel {count(e.cmd_publishers)}, pose {count(e.pose_subscribers)}, observation "
+                f"{count(e.obs_subscribers)}, tick readers {e.tick_subscribers}{info}")
 
     def matched(self, e: Endpoints) -> bool:
         return (all(c >= 1 for c in e.cmd_publishers) and all(c >= 1 for c in e.pose_subscribers)
@@ -259,6 +271,9 @@ class SimCore:
                 self.discovery_s = now - self.t_created
                 out.append(LogLine("info", f"all {self.n} robots ready after {self.discovery_s:.2f} s; starting"))
                 out.append(self._state(now))
+            elif endpoints is not None and now - self.waiting_logged >= WAITING_LOG_EVERY_S:
+                self.waiting_logged = now
+                out.append(LogLine("info", self._waiting(now, endpoints)))
             return out
         if self.finished:
             return out
