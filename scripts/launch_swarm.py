@@ -113,8 +113,8 @@ def check_participants(r: Resolved, env: dict) -> None:
                           f"at most {limit} discover each other (maxInitialPeersRange and mutation_tries + 1)")
     if r.spec.discovery == "simple" and n > SIMPLE_DISCOVERY_ADVISED:
         print(f"launch_swarm: warning: {n} DDS participants with simple discovery: past about "
-              f"{SIMPLE_DISCOVERY_ADVISED} on one host it may not converge (docs/ros_stack.md, \"Participants per "
-              f"host\"); --discovery server started 128 robots in 84-362 s", file=sys.stderr, flush=True)
+              f"{SIMPLE_DISCOVERY_ADVISED} on one host it may not converge; use --discovery server "
+              f"(docs/ros_stack.md, \"Participants per host\")", file=sys.stderr, flush=True)
 
 
 def lan_environments(r: Resolved, env: dict) -> dict:

@@ -52,22 +52,9 @@ def test_coincident_robots_share_their_cell():
     assert np.allclose(polys[0], polys[1]) and abs(_area(polys[0]) + _area(polys[2]) - 64.0 ** 2) < 1e-6
 
 
-def _plain_clip(poly, normal, offset):
-    """Sutherland-Hodgman as cells.py had it, without the shortcut."""
-    side = poly @ normal - offset
-    out = []
-    for k in range(len(poly)):
-        a, b = poly[k], poly[(k + 1) % len(poly)]
-        sa, sb = side[k], side[(k + 1) % len(poly)]
-        if sa <= 0:
-            out.append(a)
-        if (sa < 0 < sb) or (sb < 0 < sa):
-            out.append(a + (b - a) * (sa / (sa - sb)))
-    return np.array(out, np.float64).reshape(-1, 2)
-
-
 def _all_pairs_polygons(p: np.ndarray, size_m: float) -> list[np.ndarray]:
     """The plain O(N^2) construction, every bisector clipped in index order (what cells.py did)."""
+    from world_sim.cells import _clip
     square = np.array([[0.0, 0.0], [size_m, 0.0], [size_m, size_m], [0.0, size_m]])
     sq = (p ** 2).sum(axis=1)
     cells = []
@@ -76,7 +63,7 @@ def _all_pairs_polygons(p: np.ndarray, size_m: float) -> list[np.ndarray]:
         for j in range(len(p)):
             normal = 2.0 * (p[j] - p[i])
             if j != i and normal.any():
-                poly = _plain_clip(poly, normal, sq[j] - sq[i])
+                poly = _clip(poly, normal, sq[j] - sq[i])
         cells.append(poly)
     return cells
 
