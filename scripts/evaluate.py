@@ -29,6 +29,7 @@ import numpy as np
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
                               share_file)  # noqa: E402
+from world_sim.atomic_file import write_npz_atomic  # noqa: E402
 from world_sim.config import ConfigError, read_toml  # noqa: E402
 
 
@@ -95,9 +96,7 @@ def check_model(model_file: Path, tables: dict) -> None:
 
 
 def write_result(path: Path, result: dict) -> None:
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **result)
-    os.replace(tmp, path)           # atomic: a file in results/ is always a whole episode
+    write_npz_atomic(path, **result)      # a file in results/ is always a whole episode
 
 
 def load(out: Path, envs, controllers, mu):

@@ -28,6 +28,7 @@ import numpy as np
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,  # noqa: E402
                               share_file)
+from world_sim.atomic_file import write_npz_atomic  # noqa: E402
 from world_sim.config import ConfigError, config_from_dict, read_toml  # noqa: E402
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
@@ -123,9 +124,7 @@ def generate_env(job) -> dict:
 
 
 def write_shard(path: Path, shard: dict) -> None:
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **shard)
-    os.replace(tmp, path)           # atomic: a shard on disk is always whole
+    write_npz_atomic(path, **shard)       # a shard_*.npz on disk is always whole
 
 
 def main():

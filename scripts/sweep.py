@@ -37,7 +37,7 @@ from robot_node.lpac import GENERALIZATION_KEYS  # noqa: E402
 from robot_node.registry import CONTROLLER_NAMES, DEFAULT_MODEL  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
                               share_file)  # noqa: E402
-from world_sim.atomic_file import folder_problem  # noqa: E402
+from world_sim.atomic_file import folder_problem, write_npz_atomic  # noqa: E402
 from world_sim.config import Config, ConfigError, config_from_flat, dump_toml, flatten, load_config  # noqa: E402
 
 # -- configuration --------------------------------------------------------------------------------
@@ -277,11 +277,9 @@ def run_job(job: dict) -> dict:
 
 def write_result(path: Path, key: JobKey, result: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
     meta = json.dumps({"config_sha256": key.config_sha256, "seed": key.seed, "controller": key.controller,
                        "model_sha256": key.model_sha256})
-    np.savez(tmp, key=np.array(meta), **result)
-    os.replace(tmp, path)           # atomic: a file in results/ is always a whole episode
+    write_npz_atomic(path, key=np.array(meta), **result)      # a file in results/ is always a whole episode
 
 
 def load_results(exp: Experiment, out: Path, model_sha: str) -> dict:

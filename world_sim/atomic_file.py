@@ -7,6 +7,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 
 def folder_problem(out: Path) -> str | None:
     """Why ``out`` cannot be (made) a folder to write in, or None: a file, under a file, not writable."""
@@ -30,3 +32,17 @@ def write_json_atomic(path: Path, data: dict, indent: int | None = 2) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=indent))
     os.replace(tmp, path)
+
+
+def write_npz_atomic(path: Path, **arrays) -> None:
+    """``np.savez`` that a kill or an interrupt never leaves half-written under a name a reader globs:
+    the partial file is hidden and ends in ``.partial`` (not ``.npz``), and is removed if the write fails."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        with open(tmp, "wb") as f:          # a file object: savez would append ".npz" to a bare name
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
