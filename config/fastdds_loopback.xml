@@ -20,6 +20,10 @@
     participants of one domain on this host discover each other; the launcher refuses more
     (scripts/ros_env.py: profile_participant_limit). Past ~120 participants the ports reach into
     the next domain's range, which the launcher then claims too.
+  - receiveBufferSize 4 MiB on the UDPv4 transport (Linux caps it at net.core.rmem_max; Fast DDS
+    goes on with the capped size). With the default 208 KB, the bag recorder lost 1-5 of a 4-robot
+    run's ~70 KB observations to dropped fragments, and 2 of 4 starts of 128 robots on 2 cores froze
+    in discovery for ~280 s; with 4 MiB, none of either (docs/ros_stack.md, "Receive buffers").
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -32,6 +36,7 @@
         <transport_id>coverage_udp_loopback</transport_id>
         <type>UDPv4</type>
         <maxInitialPeersRange>160</maxInitialPeersRange>
+        <receiveBufferSize>4194304</receiveBufferSize>
         <interfaceWhiteList>
           <address>127.0.0.1</address>
         </interfaceWhiteList>

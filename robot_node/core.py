@@ -68,6 +68,10 @@ def _until_bound(handler):
     return wrapped
 DUAL_AHEAD = 2           # dual updates kept beyond the one in force (the next is published early)
 LOG_EVERY_S = 10.0       # period of the waiting / state log lines
+# The timer polls discovery fast until the robot is ready, then only checks timeouts, at a tenth of the
+# shortest: each wake-up costs CPU, and at 10 Hz an idle robot spent ~5 ms per second (128 robots: 1 s/step).
+STARTUP_POLL_S = 0.1
+TIMEOUT_POLL_MAX_S = 0.5
 _ROBOT_NAME = re.compile(r"robot_\d{1,4}")
 
 
@@ -166,7 +170,9 @@ class RobotCore:
         self.period = cfg.dual.period_steps
         self.loss_rng = np.random.default_rng([rt.loss_seed, robot])
         self.mode = MODE_DELAYED if rt.gnn_mode == "delayed" else MODE_EXACT
-        self.timer_period_s = min(0.1, rt.packet_timeout_s / 4)
+        shortest_timeout_s = min(rt.round_timeout_s, rt.packet_timeout_s, rt.dual_wait_s)
+        self.startup_poll_s = min(STARTUP_POLL_S, shortest_timeout_s / 4)
+        self.timeout_poll_s = min(TIMEOUT_POLL_MAX_S, shortest_timeout_s / 10)
         if policy is not None:
             import torch
             self.torch = torch
@@ -408,6 +414,11 @@ class RobotCore:
             box[key] = pkt
 
     # -- readiness and timeouts ---------------------------------------------------------------------
+    @property
+    def timer_period_s(self) -> float:
+        """How often the node should call ``on_timer``: fast while discovery is polled, then slower."""
+        return self.timeout_poll_s if self.ready else self.startup_poll_s
+
     def on_timer(self, now: float, discovery: Discovery) -> list:
         if not self.ready:
             # Every live robot's beacon writer: all N at start, the tick's live robots for a robot that

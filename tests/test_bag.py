@@ -189,22 +189,6 @@ def test_the_writer_embeds_definitions_qos_and_the_config(tmp_path):
     assert read_metadata(tmp_path / "bag")["config_text"] == dump_toml(cfg)
 
 
-def test_the_bag_profile_is_the_loopback_profile_with_a_larger_receive_buffer(monkeypatch):
-    from world_sim.bag_node import use_bag_profile
-    loop = REPO / "config" / "fastdds_loopback.xml"
-    variant = REPO / "config" / "fastdds_loopback_bag.xml"
-    a, b = loop.read_text(), variant.read_text()
-    strip = lambda text: text[text.index("<dds"):]          # noqa: E731 - the XML, less the header comment
-    assert strip(b) == strip(a).replace("<maxInitialPeersRange>160</maxInitialPeersRange>\n",
-                                        "<maxInitialPeersRange>160</maxInitialPeersRange>\n"
-                                        "        <receiveBufferSize>4194304</receiveBufferSize>\n")
-    env = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(loop)}
-    assert use_bag_profile(env) == str(variant) and env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(variant)
-    lan = {"FASTRTPS_DEFAULT_PROFILES_FILE": "/run/dds/host_1.xml"}
-    assert use_bag_profile(lan) is None and lan["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/run/dds/host_1.xml"
-    assert use_bag_profile({}) is None
-
-
 def test_beacon_cell_topics_are_recorded_as_they_appear_latched():
     cfg = cfg3(**{"runtime.beacon_mode": "cells"})
     core = BagCore(cfg, 0.0, frozenset(bag.typestore().fielddefs))

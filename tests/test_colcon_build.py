@@ -92,7 +92,6 @@ def test_colcon_built_executables_run_the_in_repo_episode(tmp_path):
     for package in ("world_sim", "dual_coordinator", "robot_node"):
         assert (prefix / package / "share" / package / "config" / f"{package}.params.yaml").is_file()
     assert (prefix / "world_sim" / "share" / "world_sim" / "config" / "fastdds_loopback.xml").is_file()
-    assert (prefix / "world_sim" / "share" / "world_sim" / "config" / "fastdds_loopback_bag.xml").is_file()
     site = prefix / "robot_node" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     shipped = site / "robot_node" / "models" / "lpac_cpu.pt"
     assert shipped.read_bytes() == (REPO / "robot_node" / "models" / "lpac_cpu.pt").read_bytes()

@@ -146,6 +146,36 @@ def mapped_shm_files(pid: int) -> set[str]:
     return out
 
 
+def udp_receive_buffers(pid: int) -> dict[int, int]:
+    """{local port: SO_RCVBUF} of process `pid`'s bound IPv4 UDP sockets, read from duplicates of its
+    fds (pidfd_getfd; Linux >= 5.6 and ptrace rights over it, as its parent has)."""
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    ports = {}
+    with open(f"/proc/{pid}/net/udp") as f:
+        next(f)
+        for line in f:
+            c = line.split()
+            ports[int(c[9])] = _hex_to_addr(c[1], False)[1]
+    pidfd, found = os.pidfd_open(pid), {}
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                link = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if not link.startswith("socket:[") or int(link[8:-1]) not in ports:
+                continue
+            mine = libc.syscall(438, pidfd, int(fd), 0)           # SYS_pidfd_getfd on x86_64 and arm64
+            if mine < 0:
+                raise OSError(ctypes.get_errno(), f"pidfd_getfd({pid}, {fd})")
+            with socket.socket(fileno=mine) as dup:
+                found[ports[int(link[8:-1])]] = dup.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    finally:
+        os.close(pidfd)
+    return found
+
+
 def _ephemeral_ports() -> range:
     lo, hi = (int(x) for x in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
     return range(lo, hi + 1)
@@ -225,13 +255,14 @@ def test_node_receives_only_on_loopback_and_talks():
     with ros_env.free_domain_id() as domain:
         env = ros_env.ros_environment(domain)
         peers = [Peer(env, "talk"), Peer(env, "talk")]
-        socks, shm, killed = {}, set(), []
+        socks, shm, killed, rcvbuf = {}, set(), [], {}
         try:
             talked = wait_for(lambda: all(p.has("got ") for p in peers), WAIT_S, peers)
             for p in peers:
                 if p.proc.poll() is None:
                     socks[p.proc.pid] = bound_inet_sockets(p.proc.pid)
                     shm |= mapped_shm_files(p.proc.pid)
+                    rcvbuf[p.proc.pid] = udp_receive_buffers(p.proc.pid)
         finally:
             killed = stop_all(peers)
             if killed:  # SIGKILLed: its shared memory is orphaned
@@ -246,6 +277,11 @@ def test_node_receives_only_on_loopback_and_talks():
         assert any(s[2] in meta_ports for s in bound), f"pid {pid}: no RTPS socket found in /proc:\n{listing}"
         assert not off_loopback(bound), f"pid {pid} binds a receiving socket outside 127.0.0.1:\n{listing}"
         assert not [s for s in bound if s[1] not in LOOPBACK and rtps_port(s[2])], listing
+        # the profile's 4 MiB receive buffer on every RTPS port (the kernel reports twice the request,
+        # capped at net.core.rmem_max; 208 KB default buffers dropped fragments under load)
+        rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+        small = {port: b for port, b in rcvbuf[pid].items() if rtps_port(port) and b < min(4 << 20, rmem_max)}
+        assert rcvbuf[pid] and not small, f"pid {pid}: receive buffers below the profile's: {small} of {rcvbuf[pid]}"
     hung = [p.proc.pid for p in peers if p.proc.returncode == 75 and "teardown_hung" in p.err]
     if hung:  # work done, then the known upstream teardown hang: its shared memory is orphaned
         ros_env.shm_clean(os.path.dirname(sys.executable))

@@ -174,6 +174,39 @@ def test_ready_only_with_world_info_and_every_endpoint_matched():
     assert not of(c.on_timer(4.0, FULL), rcore.AnnounceReady)            # once
 
 
+def test_the_timer_polls_fast_until_ready_then_at_a_tenth_of_the_shortest_timeout():
+    """Idle wake-ups cost CPU (~5 ms per second at 10 Hz): a ready robot only checks its timeouts."""
+    cfg = _cfg()
+    c = rcore.RobotCore(cfg, 0, "dcvt")
+    assert c.timer_period_s == rcore.STARTUP_POLL_S == 0.1
+    c.on_world_info(info_msg(cfg), 1.0)
+    c.on_timer(2.0, FULL)
+    rt = cfg.runtime
+    assert c.ready and c.timer_period_s == min(0.5, min(rt.round_timeout_s, rt.packet_timeout_s, rt.dual_wait_s) / 10)
+    quick = _cfg(**{"runtime.round_timeout_s": 0.4, "runtime.packet_timeout_s": 0.4, "runtime.dual_wait_s": 2.0})
+    q = rcore.RobotCore(quick, 0, "dcvt")
+    assert q.timer_period_s == 0.1                # 0.4 / 4: as fast as before while discovery is polled
+    q.on_world_info(info_msg(quick), 1.0)
+    q.on_timer(2.0, FULL)
+    assert q.ready and abs(q.timer_period_s - 0.04) < 1e-12
+
+
+def test_a_timeout_checked_at_the_slow_period_fires_at_most_one_period_late():
+    cfg = _cfg(**{"runtime.beacon_mode": "all"})
+    sw = Swarm(cfg, robots=(0, 1))               # robot 2 is live but its process is silent
+    sw.start()
+    sw.world_step(0, START)
+    sw.timer(cfg.runtime.first_round_timeout_s + 1)
+    sw.world_step(1, START)                      # a later step: round_timeout_s, polled every period
+    period, waited = sw.cores[0].timer_period_s, 0.0
+    assert period == 0.5
+    while 1 not in sw.commands(0):
+        sw.timer(period)
+        waited += period
+        assert waited <= cfg.runtime.round_timeout_s + period
+    assert waited > cfg.runtime.round_timeout_s
+
+
 def test_unbound_robot_binds_the_run_of_the_first_valid_world_info_and_drops_others():
     cfg = _cfg(**{"runtime.run_id": 0})
     c = rcore.RobotCore(cfg, 0, "dcvt")

@@ -9,14 +9,12 @@ coverage_interfaces' .msg files, the run's config as ``custom_data``).  /world/t
 subscription is what world_sim's start gate waits for.  On SIGTERM it takes what is still in its
 readers, closes the bag (metadata.yaml, the MCAP summary) and writes ``bag_summary.json`` (also
 rewritten every second): messages and bytes per topic, drops per topic and kind, foreign types and
-topics, late topics.  Option: ``run_dir`` (the bag is ``run_dir/bag``).  Under the repo's loopback
-profile it runs with config/fastdds_loopback_bag.xml (``use_bag_profile``: a 4 MiB socket receive
-buffer, since it alone receives every robot's observations).
+topics, late topics.  Option: ``run_dir`` (the bag is ``run_dir/bag``).  It alone receives every robot's
+observation of a step at once: the loopback profile's 4 MiB socket receive buffer is sized for that.
 """
 from __future__ import annotations
 
 import importlib
-import os
 import time
 from pathlib import Path
 
@@ -167,31 +165,7 @@ def make_node(base):
     return BagNode()
 
 
-LOOPBACK_PROFILE, BAG_PROFILE = "fastdds_loopback.xml", "fastdds_loopback_bag.xml"
-
-
-def use_bag_profile(environ=os.environ) -> str | None:
-    """Under the repo's loopback profile, switch this process (before rclpy.init) to its variant with a
-    larger socket receive buffer, found beside it (config/, or share/world_sim/config/ when installed):
-    this participant alone receives every robot's observations.  Another profile is left as it is."""
-    current = environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
-    if Path(current).name != LOOPBACK_PROFILE:
-        return None
-    variant = Path(current).with_name(BAG_PROFILE)
-    if not variant.is_file():
-        return None
-    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(variant)
-    return str(variant)
-
-
-_main = rc.node_main(make_node, __doc__)
-
-
-def main(argv: list[str] | None = None) -> int:
-    profile = use_bag_profile()
-    if profile:
-        print(f"Fast DDS profile {profile} (the loopback profile with a 4 MiB receive buffer)", flush=True)
-    return _main(argv)
+main = rc.node_main(make_node, __doc__)
 
 
 def entry() -> None:

@@ -36,6 +36,10 @@ STATUS = "/swarm/status"
 # 2.75 s after the last write, so a 2 s budget expired on most writers).
 ACK_WAIT_S = 4.0
 
+# The spin loop returns this often without events, to see a stop signal (its Python handler runs only
+# between spins). Each wake-up costs CPU: at 0.1 s an idle node spent ~3 ms per second on them.
+STOP_POLL_S = 0.5
+
 # A node whose DDS teardown hangs (a known EventsExecutor / Fast DDS issue, see the field notes) is
 # ended by faulthandler: exit code 1 and this marker (faulthandler's own text) in its log.
 TEARDOWN_HUNG_MARK = "Timeout ("
@@ -130,7 +134,7 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
             prof.enable()
         try:
             while not stop and not getattr(node, "finished", False):
-                executor.spin_once(timeout_sec=0.1)
+                executor.spin_once(timeout_sec=STOP_POLL_S)
                 err = getattr(node, "fatal", None)
                 if err is not None:
                     raise err
