@@ -175,7 +175,7 @@ def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_c
     assert not np.array_equal(ref[19].lam, ref[20].lam)        # an update came from the restarted one
 
 
-@pytest.mark.parametrize("step_timeout_s,steps,max_rate_hz", [("20", 40, None), ("1", 200, 10.0)],
+@pytest.mark.parametrize("step_timeout_s,steps,max_rate_hz", [("20", 60, 10.0), ("1", 200, 10.0)],
                          ids=["in_time", "marked_dead_first"])
 def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_timeout_s, steps, max_rate_hz):
     shm_before = _shm()
@@ -185,7 +185,8 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_ti
     # longer, world_sim marks it dead and takes it back once it reports ready: checked below.)
     # With a 1 s timeout it is marked dead first and taken back once it reports ready.  Its fresh
     # interpreter needs 3-9 s to come up; the cap paces the other five (20 s), so however fast the
-    # machine, the episode cannot end before it is back.
+    # machine, the episode cannot end before it is back.  The cap also paces the in-time run (6 s):
+    # uncapped, 40 steps took 1.2 s and the kill landed after the victim's last step.
     cap = ["--max-rate-hz", str(max_rate_hz)] if max_rate_hz else []
     _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--step-timeout-s", step_timeout_s, *cap],
                   "robot_2", 8)
@@ -210,7 +211,8 @@ def test_restarted_robot_rejoins_with_fresh_maps(tmp_path, small_config, step_ti
     if step_timeout_s == "1":
         assert "2" in world["dead"], world
     if "2" in world["dead"]:                     # marked dead before it came back: revived later
-        assert world["revived"]["2"][0] > world["dead"]["2"]
+        # ("dead" holds the last time: a rejoined robot's slow first step may see it marked dead again)
+        assert world["revived"]["2"][-1] > world["dead"]["2"]
         assert all(2 in r["live"] for r in rows[world["revived"]["2"][-1]:])
 
 
