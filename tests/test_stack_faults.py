@@ -160,7 +160,9 @@ def test_dual_coordinator_restart_resumes_from_its_last_lambda(tmp_path, small_c
     steps = 30
     shm_before = _shm()
     out = tmp_path / "dual_restart"
-    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--dual-wait-s", "120"], "dual_coordinator", 12)
+    # paced at 10 Hz (3 s) so the kill lands mid-run however fast the machine (uncapped, 30 steps take < 1 s)
+    _run_and_kill(out, small_config, "dcvt", steps, ["--respawn", "--dual-wait-s", "120", "--max-rate-hz", "10"],
+                  "dual_coordinator", 12)
     summary = _check_hygiene(out, shm_before, processes=N + 3, sigkilled=["dual_coordinator#0"])
     assert list(summary["respawned"]) == ["dual_coordinator"], summary["respawned"]
     restart_log = (out / "logs" / "dual_coordinator.restart1.log").read_text()
