@@ -202,7 +202,9 @@ def test_plain_twist_commands_give_the_same_run(tmp_path, small_config):
     # CPU per steady step, for every process the run started (bench_stack's CPU columns)
     cpu = summary["cpu_ms_per_step"]
     assert set(cpu) == set(json.loads((out / "pids.json").read_text())), cpu
-    assert all(np.isfinite(v) and v >= 0 for v in cpu.values()) and cpu["world_sim"] > 0, cpu
+    # /proc counts CPU in 10 ms ticks: one process's 11 steps can round to 0 (world_sim did once, after the
+    # idle wake-ups went), the run's total cannot
+    assert all(np.isfinite(v) and v >= 0 for v in cpu.values()) and sum(cpu.values()) > 0, cpu
     cfg = load_config(out / "config.toml")
     records = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg)).run()
     rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
