@@ -99,8 +99,8 @@ class RobotNode(Node):
                                              rc.robot_topic(robot, "cmd_vel"), rc.qos(10))
         self.pub_status = self.create_publisher(RobotStatus, rc.STATUS, latched1)
         self.peer_subs: dict = {}            # peer -> Subscription of /<peer>/gnn
-        self.timer_period_s = self.core.timer_period_s
-        self.timer = self.create_timer(self.timer_period_s, rc.guard(self, self._on_timer), clock=rc.steady_clock())
+        self.timer = self.create_timer(self.core.timer_period_s, rc.guard(self, self._on_timer),
+                                       clock=rc.steady_clock())
 
     # -- inputs: straight to the core ----------------------------------------------------------------
     def _feed(self, handler):
@@ -116,9 +116,9 @@ class RobotNode(Node):
                             self.pub_cmd.get_subscription_count(),
                             {j: s.get_publisher_count() for j, s in self.peer_subs.items()})
         self._apply(self.core.on_timer(time.monotonic(), d))
-        if self.core.timer_period_s != self.timer_period_s:         # ready: from discovery polls to timeouts
-            self.timer_period_s = self.core.timer_period_s
-            self.timer.timer_period_ns = int(self.timer_period_s * 1e9)
+        period_ns = int(self.core.timer_period_s * 1e9)
+        if self.timer.timer_period_ns != period_ns:                  # ready: from discovery polls to timeouts
+            self.timer.timer_period_ns = period_ns
 
     # -- effects ---------------------------------------------------------------------------------------
     def _apply(self, effects: list) -> None:

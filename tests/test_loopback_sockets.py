@@ -100,17 +100,22 @@ def _hex_to_addr(field: str, v6: bool) -> tuple[str, int]:
     return socket.inet_ntop(socket.AF_INET, raw[::-1]), int(port, 16)
 
 
-def socket_inodes(pid: int) -> set[int]:
-    """Inodes of the sockets open in process `pid` (its /proc/<pid>/fd/* links)."""
-    inodes = set()
+def socket_fds(pid: int) -> dict[int, int]:
+    """{inode: fd} of the sockets open in process `pid` (its /proc/<pid>/fd/* links)."""
+    found = {}
     for fd in os.listdir(f"/proc/{pid}/fd"):
         try:
             link = os.readlink(f"/proc/{pid}/fd/{fd}")
         except OSError:  # closed meanwhile
             continue
         if link.startswith("socket:["):
-            inodes.add(int(link[8:-1]))
-    return inodes
+            found[int(link[8:-1])] = int(fd)
+    return found
+
+
+def socket_inodes(pid: int) -> set[int]:
+    """Inodes of the sockets open in process `pid`."""
+    return set(socket_fds(pid))
 
 
 def bound_inet_sockets(pid: int) -> tuple[list[tuple[str, str, int, str]], int]:
@@ -159,18 +164,14 @@ def udp_receive_buffers(pid: int) -> dict[int, int]:
             ports[int(c[9])] = _hex_to_addr(c[1], False)[1]
     pidfd, found = os.pidfd_open(pid), {}
     try:
-        for fd in os.listdir(f"/proc/{pid}/fd"):
-            try:
-                link = os.readlink(f"/proc/{pid}/fd/{fd}")
-            except OSError:
+        for inode, fd in socket_fds(pid).items():
+            if inode not in ports:
                 continue
-            if not link.startswith("socket:[") or int(link[8:-1]) not in ports:
-                continue
-            mine = libc.syscall(438, pidfd, int(fd), 0)           # SYS_pidfd_getfd on x86_64 and arm64
+            mine = libc.syscall(438, pidfd, fd, 0)           # SYS_pidfd_getfd on x86_64 and arm64
             if mine < 0:
                 raise OSError(ctypes.get_errno(), f"pidfd_getfd({pid}, {fd})")
             with socket.socket(fileno=mine) as dup:
-                found[ports[int(link[8:-1])]] = dup.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+                found[ports[inode]] = dup.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
     finally:
         os.close(pidfd)
     return found
