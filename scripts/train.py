@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import time
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -80,16 +81,34 @@ class Graphs:
 
     Graph g is row ``local[g]`` of group ``group[g]``; ``env[g]`` is its environment's seed."""
 
-    def __init__(self, shards: list[Path]):
-        by_size: dict[int, dict] = {}
-        for f in shards:
-            with np.load(f) as d:
-                g = by_size.setdefault(int(d["inputs"].shape[1]), {k: [] for k in ("inputs", "adjacency", "actions", "env")})
-                for k in ("inputs", "adjacency", "actions"):
-                    g[k].append(d[k])
-                g["env"].append(np.full(len(d["actions"]), int(d["env_seed"])))
-        self.sizes = sorted(by_size)
-        self.groups = [{k: np.concatenate(v) for k, v in by_size[n].items()} for n in self.sizes]
+    def __init__(self, shards: list[Path], channels: int | None = None):
+        # Two passes: the array headers first, then each shard copied into its place.  Concatenating
+        # lists instead held every input twice (a 15 GB data set would need 30 GB).
+        heads = [shard_shapes(f) for f in shards]
+        self.channels = sorted({h["inputs"][2] for h in heads})
+        if channels is None and len(self.channels) > 1:
+            raise ValueError(f"the shards mix input channels {self.channels}: say how many to keep")
+        keep = channels or self.channels[0]
+        if keep > min(self.channels):
+            raise ValueError(f"asked for {keep} input channels, some shards have only {min(self.channels)}")
+        self.sizes = sorted({h["inputs"][1] for h in heads})
+        self.groups = []
+        for n in self.sizes:
+            mine = [(f, h) for f, h in zip(shards, heads) if h["inputs"][1] == n]
+            total = sum(h["inputs"][0] for _, h in mine)
+            g = {"inputs": np.empty((total, n, keep) + mine[0][1]["inputs"][3:], np.float16),
+                 "adjacency": np.empty((total, n, n), np.uint8),
+                 "actions": np.empty((total, n, 2), np.float32), "env": np.empty(total, np.int64)}
+            at = 0
+            for f, h in mine:
+                count = h["inputs"][0]
+                with np.load(f) as d:
+                    g["inputs"][at:at + count] = d["inputs"][:, :, :keep]
+                    g["adjacency"][at:at + count] = d["adjacency"]
+                    g["actions"][at:at + count] = d["actions"]
+                    g["env"][at:at + count] = int(d["env_seed"])
+                at += count
+            self.groups.append(g)
         self.group = np.concatenate([np.full(len(g["env"]), i) for i, g in enumerate(self.groups)])
         self.local = np.concatenate([np.arange(len(g["env"])) for g in self.groups])
         self.env = np.concatenate([g["env"] for g in self.groups])
@@ -118,19 +137,44 @@ class Graphs:
         return out
 
 
-def load_shards(folders: str) -> Graphs:
+SHARD_DTYPES = {"inputs": np.float16, "adjacency": np.uint8, "actions": np.float32}   # generate_dataset.py
+SHARD_SHAPES = {"inputs": "(states, robots, channels, px, px)", "adjacency": "(states, robots, robots)",
+                "actions": "(states, robots, 2)"}
+HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+
+
+def shard_shapes(path: Path) -> dict[str, tuple]:
+    """The array shapes of one shard, read from the npz headers without loading the arrays."""
+    shapes = {}
+    with zipfile.ZipFile(path) as z:
+        for name in ("inputs", "adjacency", "actions"):
+            with z.open(name + ".npy") as f:
+                read_header = HEADER_READERS.get(np.lib.format.read_magic(f))
+                if read_header is None:
+                    raise SystemExit(f"{path}: {name}.npy has an npy format version this loader does not read")
+                shape, _, dtype = read_header(f)
+                if dtype != SHARD_DTYPES[name] or len(shape) != SHARD_SHAPES[name].count(",") + 1:
+                    raise SystemExit(f"{path}: {name} is {dtype} {shape}, a shard's {name} is "
+                                     f"{SHARD_DTYPES[name]} of shape {SHARD_SHAPES[name]}")
+                shapes[name] = shape
+    if not (shapes["inputs"][:2] == shapes["adjacency"][:2] == shapes["actions"][:2]):
+        raise SystemExit(f"{path}: inputs, adjacency and actions disagree on states and robots: {shapes}")
+    return shapes
+
+
+def shard_files(folders: str) -> list[Path]:
     shards = sorted(f for d in folders.split(",") for f in Path(d).glob("shard_*.npz"))
     if not shards:
         raise SystemExit(f"no shard_*.npz files under {folders!r}: run scripts/generate_dataset.py first")
-    return Graphs(shards)
+    return shards
 
 
-def input_channels(data: Graphs, cfg) -> int:
+def input_channels(shards: list[Path], cfg) -> int:
     """How many of the shards' input channels the config's network takes: all of them, or the
     paper's 4 of 6-channel (multi-scale) shards, which come first (a 4-channel run on the same
     data).  Anything else stops with a clear error."""
     want = num_channels(cfg)
-    have = sorted({int(g["inputs"].shape[2]) for g in data.groups})
+    have = sorted({int(shard_shapes(f)["inputs"][2]) for f in shards})
     if have == [want] or (cfg.sensing.fine_map_px == 0 and have == [want + 2]):
         return want
     raise SystemExit(f"the shards' inputs have {have} channels, the config's network takes {want} "
@@ -147,8 +191,9 @@ def main():
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(args.config)
-    data = load_shards(args.data)
-    channels = input_channels(data, cfg)
+    shards = shard_files(args.data)
+    channels = input_channels(shards, cfg)
+    data = Graphs(shards, channels)            # only the channels the network takes are loaded
     envs = np.unique(data.env)
     rng = np.random.default_rng(args.seed)
     val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)
@@ -173,7 +218,7 @@ def main():
         print(f"resumed from {last} at epoch {start_epoch}")
 
     def batch(idx, k=0):
-        x = torch.from_numpy(data.get("inputs", idx)[:, :, :channels].astype(np.float32)).to(args.device)
+        x = torch.from_numpy(data.get("inputs", idx).astype(np.float32)).to(args.device)
         y = torch.from_numpy(data.get("actions", idx)).to(args.device)
         a = torch.from_numpy(data.get("adjacency", idx).astype(bool)).to(args.device)
         if k:

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from world_sim.run_log import RunLog, read_run
 
@@ -143,6 +144,41 @@ def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
     assert "epochs_done=1" in last[-1]
     policy = LpacPolicy.load(run_dir / "best.pt", load_config(TINY))
     assert policy.meta["swarm_sizes"] == [4, 6]
+
+
+def _shard(path, states, robots, channels, seed, inputs_dtype=np.float16):
+    rng = np.random.default_rng(seed)
+    np.savez(path, step=np.arange(states), inputs=rng.normal(size=(states, robots, channels, 8, 8)).astype(inputs_dtype),
+             adjacency=(rng.random((states, robots, robots)) < 0.5).astype(np.uint8),
+             actions=rng.normal(size=(states, robots, 2)).astype(np.float32),
+             positions=np.zeros((states, robots, 2), np.float32), env_seed=np.int64(seed))
+
+
+def test_training_loader_keeps_the_shards_values_and_only_the_channels_asked_for(tmp_path):
+    from scripts.train import Graphs, shard_shapes
+
+    for i, (states, robots) in enumerate(((3, 4), (2, 6), (4, 4))):
+        _shard(tmp_path / f"shard_{i:05d}.npz", states, robots, 6, 100 + i)
+    shards = sorted(tmp_path.glob("shard_*.npz"))
+    assert shard_shapes(shards[1])["inputs"] == (2, 6, 6, 8, 8)
+    graphs = Graphs(shards, channels=4)
+    assert graphs.sizes == [4, 6] and len(graphs) == 9 and graphs.groups[0]["inputs"].shape == (7, 4, 4, 8, 8)
+    with np.load(shards[0]) as a, np.load(shards[2]) as c:       # both 4-robot shards, in file order
+        want = np.concatenate([a["inputs"][:, :, :4], c["inputs"][:, :, :4]])
+        assert np.array_equal(graphs.groups[0]["inputs"], want)
+        assert np.array_equal(graphs.groups[0]["actions"], np.concatenate([a["actions"], c["actions"]]))
+    assert graphs.env.tolist() == [100] * 3 + [102] * 4 + [101] * 2
+    assert np.array_equal(Graphs(shards).groups[1]["inputs"], np.load(shards[1])["inputs"])   # all 6 channels
+    with pytest.raises(ValueError, match="some shards have only 6"):
+        Graphs(shards, channels=7)
+    _shard(tmp_path / "shard_00003.npz", 2, 4, 4, 103)
+    with pytest.raises(ValueError, match="mix input channels"):
+        Graphs(sorted(tmp_path.glob("shard_*.npz")))
+    bad = tmp_path / "bad" / "shard_00000.npz"
+    bad.parent.mkdir()
+    _shard(bad, 2, 4, 6, 104, inputs_dtype=np.float32)
+    with pytest.raises(SystemExit, match="inputs is float32"):
+        Graphs([bad])
 
 
 def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint(tmp_path):
