@@ -27,7 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.executor import ExecutorError, local_copy, make_executor, run_writing, share_file  # noqa: E402
+from scripts.executor import (ExecutorError, local_copy, make_executor, run_writing, sha256_file,  # noqa: E402
+                              share_file)
+from scripts.result_key import config_digest, make_key, to_run  # noqa: E402
 from world_sim.atomic_file import folder_problem  # noqa: E402
 from world_sim.config import ConfigError, load_config  # noqa: E402
 
@@ -88,16 +90,26 @@ class Counting:
         return self.drive(view, cfg)
 
 
+def job_config(base: dict, robots: int, rule: str):
+    from world_sim.config import config_from_dict
+    return config_from_dict(base).replace(**{"robots.num_robots": robots, "cvt.empty_cell_rule": rule,
+                                            "cvt.expert_empty_cell_rule": rule})
+
+
+def job_key(base: dict, robots: int, env: int, controller: str, rule: str, model_sha256: str) -> str:
+    cfg = job_config(base, robots, rule)
+    return make_key(config_sha256=config_digest(cfg), seed=cfg.episode.seed + env, controller=controller,
+                    model_sha256=model_sha256 if controller == "lpac" else "")
+
+
 def run_job(job) -> dict:
-    robots, env, controller, rule, base, model = job
+    robots, env, controller, rule, base, model, key = job
     import torch
     torch.set_num_threads(1)
     from dual_coordinator.episode import Episode, EpisodeSetup
     from robot_node.controllers import CvtController
     from robot_node.registry import make_controller
-    from world_sim.config import config_from_dict
-    cfg = config_from_dict(base).replace(**{"robots.num_robots": robots, "cvt.empty_cell_rule": rule,
-                                            "cvt.expert_empty_cell_rule": rule})
+    cfg = job_config(base, robots, rule)
     if controller == "lpac":
         drive = make_controller("lpac", cfg, local_copy(model) if model else None)
         counting = Counting(drive, "clairvoyant", {"robot_maps"})
@@ -105,7 +117,8 @@ def run_job(job) -> dict:
         drive = CvtController(controller)
         counting = Counting(drive, controller, drive.needs | ({"team_maps"} if controller == "sfcc" else set()))
     records = Episode(EpisodeSetup.make(cfg, seed=base["episode"]["seed"] + env), counting).run()
-    return dict(max_cost=np.array([r.costs.max() for r in records]), empty_share=np.array(counting.empty_share))
+    return dict(max_cost=np.array([r.costs.max() for r in records]), empty_share=np.array(counting.empty_share),
+                key=np.array(key))
 
 
 def job_path(out: Path, robots: int, env: int, controller: str, rule: str) -> Path:
@@ -184,14 +197,20 @@ def main(argv=None):
     except ConfigError as exc:
         raise SystemExit(f"error: {exc}") from None
     out = Path(args.out)
-    (out / "results").mkdir(parents=True, exist_ok=True)
-    todo = [j for j in jobs_of(args) if not job_path(out, *j).exists()]
-    from scripts.evaluate import write_result
     base = cfg.to_dict()
+    from robot_node.registry import DEFAULT_MODEL
+    model = Path(args.model or DEFAULT_MODEL)
+    if "lpac" in args.controllers and not model.is_file():
+        raise SystemExit(f"--model: LPAC checkpoint '{model}' does not exist")
+    model_sha = sha256_file(model) if "lpac" in args.controllers else ""
+    keys = {j: (job_path(out, *j), job_key(base, *j, model_sha)) for j in jobs_of(args)}
+    todo = to_run(keys, "--out")          # resume: what is there must have been made by these settings
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    from scripts.evaluate import write_result
     try:
         with make_executor(args.workers) as ex:
             model = share_file(ex, args.model) if args.model and "lpac" in args.controllers else None
-            jobs = [(r, e, c, rule, base, model) for r, e, c, rule in todo]
+            jobs = [(r, e, c, rule, base, model, keys[(r, e, c, rule)][1]) for r, e, c, rule in todo]
             run_writing(ex, run_job, jobs, lambda job, result: write_result(job_path(out, *job[:4]), result),
                         "episodes")
     except ExecutorError as exc:

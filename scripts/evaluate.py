@@ -28,7 +28,8 @@ import numpy as np
 
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
-                              share_file)  # noqa: E402
+                              sha256_file, share_file)  # noqa: E402
+from scripts.result_key import config_digest, make_key, to_run  # noqa: E402
 from world_sim.atomic_file import write_npz_atomic  # noqa: E402
 from world_sim.config import ConfigError, read_toml  # noqa: E402
 
@@ -59,17 +60,12 @@ def job_path(out: Path, env: int, controller: str, mu) -> Path:
 
 def run_job(job) -> dict:
     """One episode on a worker; the config's tables and the model travel with the job (no shared files)."""
-    args, env, controller, mu, tables, model = job
+    args, env, controller, mu, tables, model, key = job
     import torch
     torch.set_num_threads(1)
     from robot_node.registry import make_controller
-    from world_sim.config import config_from_dict
     from dual_coordinator.episode import Episode, EpisodeSetup
-    over = {"robots.num_robots": args.robots, "fields.num_fields": args.fields, "episode.num_steps": args.steps,
-            "dual.formulation": args.formulation}
-    if mu is not None:
-        over["dual.constraint_mu"] = mu
-    cfg = config_from_dict(tables).replace(**over)
+    cfg = job_config(args, tables, mu)
     setup = EpisodeSetup.make(cfg, seed=args.seed + env)
     model_path = local_copy(model) if model is not None else None
     t = time.perf_counter()
@@ -77,7 +73,23 @@ def run_job(job) -> dict:
     elapsed = time.perf_counter() - t
     return dict(costs=np.stack([r.costs for r in records]), lam=np.stack([r.lam for r in records]),
                 thresholds=np.array([]) if setup.thresholds is None else setup.thresholds,
-                seconds=elapsed, steps=len(records) - 1)
+                seconds=elapsed, steps=len(records) - 1, key=np.array(key))
+
+
+def job_config(args, tables: dict, mu):
+    """The episode config of one job: the --config file's tables and these flags."""
+    from world_sim.config import config_from_dict
+    over = {"robots.num_robots": args.robots, "fields.num_fields": args.fields, "episode.num_steps": args.steps,
+            "dual.formulation": args.formulation}
+    if mu is not None:
+        over["dual.constraint_mu"] = mu
+    return config_from_dict(tables).replace(**over)
+
+
+def job_key(args, tables: dict, env: int, controller: str, mu, model_sha256: str) -> str:
+    """What makes a result: the episode's config, its seed, the controller and (LPAC) the model."""
+    return make_key(config_sha256=config_digest(job_config(args, tables, mu)), seed=args.seed + env,
+                    controller=controller, model_sha256=model_sha256 if controller.startswith("lpac") else "")
 
 
 def check_model(model_file: Path, tables: dict) -> None:
@@ -211,7 +223,12 @@ def main():
     # Slowest controllers first keeps both cores busy to the end.
     order = {"dcvt": 0, "lpac": 1, "sfcc": 2, "ccvt": 3, "clairvoyant": 4}
     jobs = [(args, e, c, mu) for mu in mus for e in envs for c in sorted(controllers, key=lambda c: order.get(c, 0))]
-    todo = [j for j in jobs if not job_path(out, j[1], j[2], j[3]).exists()]        # resume
+    model_sha = sha256_file(model_file) if any(c.startswith("lpac") for c in controllers) else ""
+    try:
+        keys = {j[1:]: (job_path(out, *j[1:]), job_key(args, tables, *j[1:], model_sha)) for j in jobs}
+    except ConfigError as exc:
+        raise SystemExit(str(exc)) from None
+    todo = [(args, *j) for j in to_run(keys, "--out")]     # resume: what is there must be of these settings
     t0 = time.time()
     try:
         executor = make_executor(args.workers, args.scheduler)
@@ -222,7 +239,8 @@ def main():
     from scripts.evaluate import run_job as job_fn      # by module name: workers cannot import __main__
     with executor as ex:
         model = share_file(ex, model_file) if any(j[2].startswith("lpac") for j in todo) else None
-        todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None) for a, e, c, mu in todo]
+        todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None, keys[(e, c, mu)][1])
+                for a, e, c, mu in todo]
         run_writing(ex, job_fn, todo, lambda job, result: write_result(job_path(out, *job[1:4]), result),
                     "episodes")
     wall = time.time() - t0

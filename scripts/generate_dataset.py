@@ -27,7 +27,8 @@ import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,  # noqa: E402
-                              share_file)
+                              sha256_file, share_file)
+from scripts.result_key import config_digest, make_key, to_run  # noqa: E402
 from world_sim.atomic_file import write_npz_atomic  # noqa: E402
 from world_sim.config import ConfigError, config_from_dict, read_toml  # noqa: E402
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
@@ -100,7 +101,7 @@ def shard_path(args: Args, env: int) -> Path:
 
 def generate_env(job) -> dict:
     """One environment's samples on a worker; the config and the policy travel with the job."""
-    args, env, tables, policy_file = job
+    args, env, tables, policy_file, key = job
     import torch
     torch.set_num_threads(1)
     cfg = make_env_config(args, tables)
@@ -120,7 +121,14 @@ def generate_env(job) -> dict:
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
     steps, inputs, adj, actions, pos = zip(*samples)
     return dict(step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
-                actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)
+                actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env, key=np.array(key))
+
+
+def shard_key(args: Args, tables: dict, env: int, policy_sha256: str) -> str:
+    """What makes a shard: the episode's config and seed, the sampled steps, and who drives."""
+    return make_key(config_sha256=config_digest(make_env_config(args, tables)), seed=args.seed + env,
+                    steps_kept=sorted(record_steps(args)), policy_sha256=policy_sha256,
+                    expert_prob=args.expert_prob if policy_sha256 else 1.0)
 
 
 def write_shard(path: Path, shard: dict) -> None:
@@ -131,7 +139,12 @@ def main():
     args = parse_args()
     tables = {} if args.config is None else read_toml(args.config)
     envs = range(args.first_env, args.first_env + args.envs)
-    todo = [e for e in envs if not shard_path(args, e).exists()]           # resume
+    policy_sha = sha256_file(args.policy) if args.policy else ""
+    try:
+        keys = {e: (shard_path(args, e), shard_key(args, tables, e, policy_sha)) for e in envs}
+    except ConfigError as exc:
+        raise SystemExit(str(exc)) from None
+    todo = to_run(keys, "--out")          # resume: the shards there must have been made by these settings
     try:
         executor = make_executor(args.workers, args.scheduler)
     except ExecutorError as exc:
@@ -140,7 +153,7 @@ def main():
     from scripts.generate_dataset import generate_env as job_fn     # by module name, not __main__ (Dask)
     with executor as ex:
         policy = share_file(ex, args.policy) if args.policy and todo else None
-        jobs = [(args, e, tables, policy) for e in todo]
+        jobs = [(args, e, tables, policy, keys[e][1]) for e in todo]
         run_writing(ex, job_fn, jobs, lambda job, shard: write_shard(shard_path(args, job[1]), shard), "envs")
     written, skipped = len(todo), len(envs) - len(todo)
     shards = len(list(Path(args.out).glob("shard_*.npz")))

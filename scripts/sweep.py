@@ -23,7 +23,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread per worker process
 
 import argparse
-import hashlib
 import json
 import sys
 import time
@@ -37,6 +36,7 @@ from robot_node.lpac import GENERALIZATION_KEYS  # noqa: E402
 from robot_node.registry import CONTROLLER_NAMES, DEFAULT_MODEL  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
                               share_file)  # noqa: E402
+from scripts.result_key import config_digest  # noqa: E402
 from world_sim.atomic_file import folder_problem, write_npz_atomic  # noqa: E402
 from world_sim.config import Config, ConfigError, config_from_flat, dump_toml, flatten, load_config  # noqa: E402
 
@@ -186,30 +186,6 @@ def load_experiment(path: Path, envs: int | None = None, steps: int | None = Non
 
 
 # -- jobs and their keys ---------------------------------------------------------------------------
-# The in-process episode never reads the ROS stack's [runtime] section.  Keys added after results
-# existed stay out of the digest while they hold the value that reproduces the earlier behaviour,
-# so adding an option does not invalidate finished episodes.  A new episode key goes here with
-# that value; a key whose default changes must not.
-STACK_ONLY_SECTIONS = ("runtime",)
-ADDED_KEYS_LEGACY_VALUE = {
-    "cvt.expert_empty_cell_rule": "stay",       # issue 19
-    "cvt.empty_cell_rule": "stay",              # issue 19
-    "sensing.fine_map_px": 0,                   # issue 19: multi-scale perception off
-}
-
-
-def digest_items(cfg: Config) -> dict:
-    """The config keys and values that can change an in-process episode."""
-    return {k: v for k, v in flatten(cfg).items()
-            if k.split(".", 1)[0] not in STACK_ONLY_SECTIONS
-            and not (k in ADDED_KEYS_LEGACY_VALUE and v == ADDED_KEYS_LEGACY_VALUE[k])}
-
-
-def config_digest(cfg: Config) -> str:
-    """SHA-256 of the episode's config keys (sorted): the setting part of a job's key."""
-    return hashlib.sha256(json.dumps(digest_items(cfg), sort_keys=True).encode()).hexdigest()
-
-
 @dataclass(frozen=True)
 class JobKey:
     config_sha256: str

@@ -330,21 +330,21 @@ def test_every_experiment_file_loads_with_its_paper_figures():
 
 
 def test_the_key_covers_what_an_episode_reads_and_survives_added_options():
-    from scripts import sweep as sw
+    from scripts import result_key as rk
     from world_sim.config import flatten
     fair = {"dual.formulation": "fair"}
     base = load_config(None, fair)
-    digest = sw.config_digest(base)
+    digest = rk.config_digest(base)
     # pinned: a new config key fails here until it is added to ADDED_KEYS_LEGACY_VALUE (or the
     # change of every key is meant), so finished sweep results are not orphaned by accident
     assert digest == "a4bd45ef51f3075ac96c8feb011177ff220ace5de8b093a456dde791467b74fb"
-    assert sw.config_digest(load_config(None, fair | {"runtime.gnn_mode": "delayed", "runtime.rate_hz": 5.0,
+    assert rk.config_digest(load_config(None, fair | {"runtime.gnn_mode": "delayed", "runtime.rate_hz": 5.0,
                                                        "runtime.beacon_mode": "all"})) == digest
-    assert set(sw.digest_items(base)) == {k for k in flatten(base)
-                                          if not k.startswith("runtime.")} - set(sw.ADDED_KEYS_LEGACY_VALUE)
+    assert set(rk.digest_items(base)) == {k for k in flatten(base)
+                                          if not k.startswith("runtime.")} - set(rk.ADDED_KEYS_LEGACY_VALUE)
     for over in ({"cvt.empty_cell_rule": "geometric_centroid"}, {"cvt.expert_empty_cell_rule": "geometric_centroid"},
                  {"sensing.fine_map_px": 32}, {"robots.position_noise_std_m": 1.0}, {"episode.num_steps": 499}):
-        assert sw.config_digest(load_config(None, fair | over)) != digest, over
+        assert rk.config_digest(load_config(None, fair | over)) != digest, over
 
 
 def test_jobs_run_environment_by_environment_across_experiments():
