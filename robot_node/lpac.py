@@ -19,6 +19,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from world_sim.atomic_file import write_file_atomic
 from world_sim.config import Config, ModelConfig
 from .perception import PAPER_CHANNELS, num_channels
 
@@ -306,9 +307,7 @@ class LpacPolicy:
         path = Path(path)
         payload = {"format": CHECKPOINT_FORMAT, "state_dict": self.net.state_dict(),
                    "config": self.cfg.to_dict(), "keys": _model_keys(self.cfg), "meta": meta or self.meta}
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save(payload, tmp)
-        tmp.replace(path)
+        write_file_atomic(path, lambda f: torch.save(payload, f))
 
     @classmethod
     def load(cls, path: str | Path, cfg: Config, may_differ: tuple = (), widen: bool = False) -> "LpacPolicy":

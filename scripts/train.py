@@ -8,7 +8,10 @@ bf16 autocast where the CPU has AVX512-BF16 (--bf16 1, 2.3x here), stops at --ma
 Shards of different swarm sizes mix: each batch holds graphs of one size (``Graphs.batches``).
 
     python scripts/train.py --data data/lpac/bc --out runs/train_cpu --bf16 1
-Resumes from OUT/last.pt.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
+Resumes from OUT/last.pt, saved every --checkpoint-minutes (10) and after each epoch, mid-epoch too:
+the batch order, the next batch, the generator and the training time used, so a resumed run ends
+with the weights of one never stopped, and the --max-minutes budget runs on across restarts.
+Ctrl-C or SIGTERM saves after the current batch and exits 130 / 143.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
 --init CKPT warm-starts from a checkpoint; a 4-channel one under a config with sensing.fine_map_px > 0
 is widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
 
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import signal
 import time
 import zipfile
 from dataclasses import asdict, dataclass
@@ -29,6 +33,7 @@ import torch
 
 from robot_node.lpac import LpacPolicy
 from robot_node.perception import dihedral, num_channels
+from world_sim.atomic_file import write_file_atomic
 from world_sim.config import load_config
 
 PROFILES = {
@@ -57,6 +62,7 @@ class Args:
     init: str | None = None             # warm start from an LPAC checkpoint (keeps its normalisation; widened
                                         # when 4-channel and the config has sensing.fine_map_px > 0)
     cosine: int = -1                    # cosine lr decay over the budget or the epochs; <0: profile
+    checkpoint_minutes: float = 10.0    # mid-epoch saves of OUT/last.pt (0: after every batch)
 
 
 def parse_args() -> Args:
@@ -208,14 +214,11 @@ def main():
         net.action_mean.zero_()
         net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
-    start_epoch, best_val = 0, float("inf")
+    run = TrainingState()
     last = out / "last.pt"
     if last.exists():
-        state = torch.load(last, map_location=args.device, weights_only=False)
-        net.load_state_dict(state["net"])
-        opt.load_state_dict(state["opt"])
-        start_epoch, best_val = state["epoch"] + 1, state["best_val"]
-        print(f"resumed from {last} at epoch {start_epoch}")
+        run = TrainingState.resume(last, net, opt, rng, args.device)
+        print(f"resumed from {last} at epoch {run.epoch}, batch {run.next_batch}, {run.elapsed_s / 60:.1f} min in")
 
     def batch(idx, k=0):
         x = torch.from_numpy(data.get("inputs", idx).astype(np.float32)).to(args.device)
@@ -239,26 +242,35 @@ def main():
         net.train()
         return total / len(val_idx)
 
+    def save_state():
+        run.elapsed_s = time.time() - t0
+        run.save(last, net, opt, rng)
+        net.to(args.device)
+
     from tqdm import tqdm
     log_path = out / "loss.csv"
-    new_log = not log_path.exists() or start_epoch == 0
+    new_log = not log_path.exists() or (run.epoch == 0 and run.next_batch == 0)
     log = open(log_path, "w" if new_log else "a", newline="")
     writer = csv.writer(log)
     if new_log:
         writer.writerow(["epoch", "train_loss", "val_loss", "elapsed_s", "samples_per_s"])
-    t0 = time.time()
+    budget_s = args.max_minutes * 60
+    run.finished = run.finished and bool(budget_s) and run.elapsed_s >= budget_s    # a longer budget trains on
+    stop = StopRequest()
+    t0 = time.time() - run.elapsed_s            # the budget and the cosine run on across restarts
     meta = {"args": asdict(args), "data_files": data.files, "swarm_sizes": data.sizes, "train_graphs": len(train_idx),
             "val_graphs": len(val_idx), "val_env_seeds": sorted(int(e) for e in val_envs)}
-    for epoch in range(start_epoch, args.epochs):
+    while run.epoch < args.epochs and not run.finished:
         net.train()
-        batches = data.batches(train_idx, args.batch_graphs, rng)
-        total, seen, robots_seen, t_ep = 0.0, 0, 0, time.time()
-        bar = tqdm(range(len(batches)), desc=f"epoch {epoch}", leave=False)
-        out_of_time = False
+        if run.batches is None:
+            run.start_epoch(data.batches(train_idx, args.batch_graphs, rng))
+        epoch, batches = run.epoch, run.batches
+        bar = tqdm(range(run.next_batch, len(batches)), desc=f"epoch {epoch}", leave=False, initial=run.next_batch,
+                   total=len(batches))
+        out_of_time, t_part, t_saved = False, time.time(), time.time()
         for b in bar:
             if args.cosine:
-                done = ((time.time() - t0) / (args.max_minutes * 60) if args.max_minutes
-                        else (epoch + b / len(batches)) / args.epochs)
+                done = ((time.time() - t0) / budget_s if budget_s else (epoch + b / len(batches)) / args.epochs)
                 for group in opt.param_groups:
                     group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * min(done, 1.0)))
             idx = np.sort(batches[b])
@@ -267,29 +279,105 @@ def main():
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total += loss.item() * len(idx)
-            seen += len(idx)
-            robots_seen += y.shape[0] * y.shape[1]
-            bar.set_postfix(loss=f"{total / seen:.4f}")
-            if args.max_minutes and time.time() - t0 > args.max_minutes * 60:
+            run.add_batch(loss.item(), len(idx), y.shape[0] * y.shape[1])
+            bar.set_postfix(loss=f"{run.train_loss:.4f}")
+            run.elapsed_s = time.time() - t0
+            if budget_s and run.elapsed_s > budget_s:
                 out_of_time = True
                 break
+            if stop.signal or time.time() - t_saved >= args.checkpoint_minutes * 60:
+                run.epoch_s += time.time() - t_part
+                t_part = t_saved = time.time()
+                save_state()                        # mid-epoch: a kill from here on loses at most this much
+                if stop.signal:
+                    log.close()
+                    print(f"interrupted ({stop.name}) at epoch {epoch}, batch {run.next_batch}: "
+                          f"state saved to {last}; rerun the same command to resume")
+                    raise SystemExit(128 + stop.signal)
+        run.epoch_s += time.time() - t_part
         val_loss = validate()
-        rate = robots_seen / max(time.time() - t_ep, 1e-9)
-        writer.writerow([epoch, total / max(seen, 1), val_loss, round(time.time() - t0, 1), round(rate, 1)])
+        rate = run.robots_seen / max(run.epoch_s, 1e-9)
+        writer.writerow([epoch, run.train_loss, val_loss, round(time.time() - t0, 1), round(rate, 1)])
         log.flush()
-        print(f"epoch={epoch} train_loss={total / max(seen, 1):.5f} val_loss={val_loss:.5f} robot_samples_per_s={rate:.0f}")
-        if val_loss < best_val:
-            best_val = val_loss
+        print(f"epoch={epoch} train_loss={run.train_loss:.5f} val_loss={val_loss:.5f} robot_samples_per_s={rate:.0f}")
+        if val_loss < run.best_val:
+            run.best_val = val_loss
             LpacPolicy(net.cpu(), cfg).save(out / "best.pt", meta | {"epoch": epoch, "val_loss": val_loss})
             net.to(args.device)
-        torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "epoch": epoch, "best_val": best_val}, last)
+        run.end_epoch(finished=out_of_time)
+        save_state()
         plot_loss(log_path, out / "loss.png")
         if out_of_time:
             print(f"stopped: time budget of {args.max_minutes} min reached")
-            break
     log.close()
-    print(f"best_val_loss={best_val:.5f} epochs_done={epoch + 1} minutes={(time.time() - t0) / 60:.1f}")
+    print(f"best_val_loss={run.best_val:.5f} epochs_done={run.epoch} minutes={(time.time() - t0) / 60:.1f}")
+
+
+@dataclass
+class TrainingState:
+    """Where a run stands, saved in OUT/last.pt every --checkpoint-minutes and at each epoch's end: the
+    epoch, its batch order and the next batch, the numpy generator (batch order and augmentation), the
+    training time used, and the epoch's running sums.  A resumed run continues as if never stopped."""
+    epoch: int = 0
+    batches: list | None = None         # this epoch's batches (graph indices); None between epochs
+    next_batch: int = 0
+    elapsed_s: float = 0.0
+    best_val: float = float("inf")
+    finished: bool = False              # the time budget ran out: a rerun trains no more
+    loss_sum: float = 0.0
+    graphs_seen: int = 0
+    robots_seen: int = 0
+    epoch_s: float = 0.0
+
+    @property
+    def train_loss(self) -> float:
+        return self.loss_sum / max(self.graphs_seen, 1)
+
+    def start_epoch(self, batches: list) -> None:
+        self.batches, self.next_batch = batches, 0
+        self.loss_sum, self.graphs_seen, self.robots_seen, self.epoch_s = 0.0, 0, 0, 0.0
+
+    def add_batch(self, loss: float, graphs: int, robots: int) -> None:
+        self.loss_sum += loss * graphs
+        self.graphs_seen += graphs
+        self.robots_seen += robots
+        self.next_batch += 1
+
+    def end_epoch(self, finished: bool) -> None:
+        self.epoch, self.batches, self.next_batch, self.finished = self.epoch + 1, None, 0, finished
+
+    def save(self, path: Path, net, opt, rng: np.random.Generator) -> None:
+        state = {"net": net.state_dict(), "opt": opt.state_dict(), "rng": rng.bit_generator.state,
+                 "run": asdict(self) | {"batches": None if self.batches is None else [b.tolist() for b in self.batches]}}
+        write_file_atomic(path, lambda f: torch.save(state, f))
+
+    @classmethod
+    def resume(cls, path: Path, net, opt, rng: np.random.Generator, device: str) -> "TrainingState":
+        state = torch.load(path, map_location=device, weights_only=False)
+        net.load_state_dict(state["net"])
+        opt.load_state_dict(state["opt"])
+        if "run" not in state:          # a last.pt of before mid-epoch checkpoints: whole epochs only
+            return cls(epoch=state["epoch"] + 1, best_val=state["best_val"])
+        rng.bit_generator.state = state["rng"]
+        run = cls(**state["run"])
+        if run.batches is not None:
+            run.batches = [np.asarray(b, dtype=np.int64) for b in run.batches]
+        return run
+
+
+class StopRequest:
+    """SIGINT / SIGTERM ask the loop to save its state after the current batch and stop (a second
+    signal stops at once)."""
+
+    def __init__(self):
+        self.signal, self.name = 0, ""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.signal:
+            raise KeyboardInterrupt
+        self.signal, self.name = signum, signal.Signals(signum).name
 
 
 def plot_loss(csv_path: Path, png_path: Path):

@@ -72,7 +72,7 @@ def test_dataset_generation_and_cpu_training_resume_and_feed_dagger(tmp_path):
     first = run(*train, "--epochs", "2")
     assert "epochs_done=2" in first[-1] and first[-1].startswith("best_val_loss=")
     resumed = run(*train, "--epochs", "3")
-    assert any(line.startswith("resumed from") and line.endswith("at epoch 2") for line in resumed)
+    assert any(line.startswith("resumed from") and "at epoch 2, batch 0," in line for line in resumed)
     assert len((run_dir / "loss.csv").read_text().splitlines()) == 1 + 3 and (run_dir / "loss.png").exists()
 
     cfg = load_config(TINY)
@@ -82,6 +82,46 @@ def test_dataset_generation_and_cpu_training_resume_and_feed_dagger(tmp_path):
     assert dagger[-1].startswith("envs_written=3")
     bad = subprocess.run([sys.executable, *gen, "--late-sample-every", "0"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode != 0 and "--late-sample-every must be >= 1" in bad.stderr
+
+
+def test_training_stopped_mid_epoch_resumes_as_if_never_stopped(tmp_path):
+    """SIGTERM mid-epoch saves the state after the current batch (exit 143); the rerun finishes with
+    the same weights, losses and best model as a run that was never stopped."""
+    import os
+    import signal
+    import time
+    import torch
+    data = tmp_path / "data"
+    run(*["scripts/generate_dataset.py", "--config", str(TINY), "--out", str(data), "--envs", "3", "--robots", "4",
+          "--fields", "1", "--gaussians", "2", "--steps", "16", "--sample-every", "2", "--workers", "1"])
+    train = ["scripts/train.py", "--config", str(TINY), "--data", str(data), "--max-minutes", "0", "--epochs", "6",
+             "--batch-graphs", "1", "--val-fraction", "0.34", "--threads", "1", "--checkpoint-minutes", "0"]
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    run(*train, "--out", str(whole))
+    proc = subprocess.Popen([sys.executable, *train, "--out", str(parts)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (parts / "loss.csv").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.005)                  # loss.csv: training began (state is saved after every batch)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, (out, err[-2000:])
+    assert "interrupted (SIGTERM) at epoch" in out and "rerun the same command to resume" in out
+    stopped = torch.load(parts / "last.pt", weights_only=False)["run"]
+    assert stopped["epoch"] < 6 and not stopped["finished"]
+    assert not [f for f in os.listdir(parts) if f.endswith(".partial")]
+    resumed = run(*train, "--out", str(parts))
+    assert any(line.startswith("resumed from") for line in resumed) and "epochs_done=6" in resumed[-1]
+    a, b = (torch.load(d / "last.pt", weights_only=False) for d in (whole, parts))
+    assert all(torch.equal(a["net"][k], b["net"][k]) for k in a["net"])
+    assert a["rng"] == b["rng"]
+    rows = [[r.split(",")[:3] for r in (d / "loss.csv").read_text().splitlines()] for d in (whole, parts)]
+    assert rows[0] == rows[1] and len(rows[0]) == 7         # epoch, train and validation loss, every epoch
+    best = [torch.load(d / "best.pt", weights_only=False) for d in (whole, parts)]
+    assert all(torch.equal(best[0]["state_dict"][k], best[1]["state_dict"][k]) for k in best[0]["state_dict"])
+    again = run(*train, "--out", str(parts))                  # a finished run trains no more
+    assert "epochs_done=6" in again[-1] and not any(line.startswith("epoch=") for line in again)
 
 
 def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):

@@ -34,15 +34,21 @@ def write_json_atomic(path: Path, data: dict, indent: int | None = 2) -> None:
     os.replace(tmp, path)
 
 
-def write_npz_atomic(path: Path, **arrays) -> None:
-    """``np.savez`` that a kill or an interrupt never leaves half-written under a name a reader globs:
-    the partial file is hidden and ends in ``.partial`` (not ``.npz``), and is removed if the write fails."""
+def write_file_atomic(path: Path, write) -> None:
+    """``write(f)`` on a binary file object, so that a kill or an interrupt never leaves half a file
+    under a name a reader looks for: the partial file is hidden, ends in ``.partial`` and is removed
+    if the write fails; it is renamed to ``path`` once whole."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
     try:
-        with open(tmp, "wb") as f:          # a file object: savez would append ".npz" to a bare name
-            np.savez(f, **arrays)
+        with open(tmp, "wb") as f:
+            write(f)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_npz_atomic(path: Path, **arrays) -> None:
+    """``np.savez`` through ``write_file_atomic`` (a file object: savez would append ".npz" to a bare name)."""
+    write_file_atomic(path, lambda f: np.savez(f, **arrays))
