@@ -214,10 +214,17 @@ def main():
         net.action_mean.zero_()
         net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
-    run = TrainingState()
+    # What the saved batch order indexes into: a resume on other data or another split would train on
+    # the wrong graphs.
+    split = {"files": data.files, "graphs": len(data), "val_fraction": args.val_fraction, "seed": args.seed}
+    run = TrainingState(split=split)
     last = out / "last.pt"
     if last.exists():
         run = TrainingState.resume(last, net, opt, rng, args.device)
+        if run.split is not None and run.split != split:
+            changed = [k for k in split if run.split.get(k) != split[k]]
+            raise SystemExit(f"{last} was trained on other data or another split ({', '.join(changed)} differ): "
+                             f"use another --out, or the same --data, --val-fraction and --seed")
         print(f"resumed from {last} at epoch {run.epoch}, batch {run.next_batch}, {run.elapsed_s / 60:.1f} min in")
 
     def batch(idx, k=0):
@@ -328,6 +335,7 @@ class TrainingState:
     graphs_seen: int = 0
     robots_seen: int = 0
     epoch_s: float = 0.0
+    split: dict | None = None           # the data files, graph count and validation split; None: older state
 
     @property
     def train_loss(self) -> float:

@@ -122,6 +122,9 @@ def test_training_stopped_mid_epoch_resumes_as_if_never_stopped(tmp_path):
     assert all(torch.equal(best[0]["state_dict"][k], best[1]["state_dict"][k]) for k in best[0]["state_dict"])
     again = run(*train, "--out", str(parts))                  # a finished run trains no more
     assert "epochs_done=6" in again[-1] and not any(line.startswith("epoch=") for line in again)
+    other = subprocess.run([sys.executable, *train, "--out", str(parts), "--val-fraction", "0.5"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+    assert other.returncode != 0 and "trained on other data or another split (val_fraction differ)" in other.stderr
 
 
 def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
