@@ -11,7 +11,8 @@ Shards of different swarm sizes mix: each batch holds graphs of one size (``Grap
 Resumes from OUT/last.pt, saved every --checkpoint-minutes (10) and after each epoch, mid-epoch too:
 the batch order, the next batch, the generator and the training time used, so a resumed run ends
 with the weights of one never stopped, and the --max-minutes budget runs on across restarts.
-Ctrl-C or SIGTERM saves after the current batch and exits 130 / 143.  Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
+Ctrl-C or SIGTERM saves after the current batch and exits 130 / 143.
+Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
 --init CKPT warm-starts from a checkpoint; a 4-channel one under a config with sensing.fine_map_px > 0
 is widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
 
@@ -356,7 +357,8 @@ class TrainingState:
 
     def save(self, path: Path, net, opt, rng: np.random.Generator) -> None:
         state = {"net": net.state_dict(), "opt": opt.state_dict(), "rng": rng.bit_generator.state,
-                 "run": asdict(self) | {"batches": None if self.batches is None else [b.tolist() for b in self.batches]}}
+                 "run": asdict(self) | {"batches": None if self.batches is None
+                                        else [b.tolist() for b in self.batches]}}
         write_file_atomic(path, lambda f: torch.save(state, f))
 
     @classmethod

@@ -191,7 +191,8 @@ def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
 
 def _shard(path, states, robots, channels, seed, inputs_dtype=np.float16):
     rng = np.random.default_rng(seed)
-    np.savez(path, step=np.arange(states), inputs=rng.normal(size=(states, robots, channels, 8, 8)).astype(inputs_dtype),
+    np.savez(path, step=np.arange(states),
+             inputs=rng.normal(size=(states, robots, channels, 8, 8)).astype(inputs_dtype),
              adjacency=(rng.random((states, robots, robots)) < 0.5).astype(np.uint8),
              actions=rng.normal(size=(states, robots, 2)).astype(np.float32),
              positions=np.zeros((states, robots, 2), np.float32), env_seed=np.int64(seed))
