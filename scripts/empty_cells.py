@@ -103,7 +103,7 @@ def job_key(base: dict, robots: int, env: int, controller: str, rule: str, model
 
 
 def run_job(job) -> dict:
-    robots, env, controller, rule, base, model, key = job
+    robots, env, controller, rule, base, model = job
     import torch
     torch.set_num_threads(1)
     from dual_coordinator.episode import Episode, EpisodeSetup
@@ -116,9 +116,8 @@ def run_job(job) -> dict:
     else:
         drive = CvtController(controller)
         counting = Counting(drive, controller, drive.needs | ({"team_maps"} if controller == "sfcc" else set()))
-    records = Episode(EpisodeSetup.make(cfg, seed=base["episode"]["seed"] + env), counting).run()
-    return dict(max_cost=np.array([r.costs.max() for r in records]), empty_share=np.array(counting.empty_share),
-                key=np.array(key))
+    records = Episode(EpisodeSetup.make(cfg, seed=cfg.episode.seed + env), counting).run()
+    return dict(max_cost=np.array([r.costs.max() for r in records]), empty_share=np.array(counting.empty_share))
 
 
 def job_path(out: Path, robots: int, env: int, controller: str, rule: str) -> Path:
@@ -199,10 +198,10 @@ def main(argv=None):
     out = Path(args.out)
     base = cfg.to_dict()
     from robot_node.registry import DEFAULT_MODEL
-    model = Path(args.model or DEFAULT_MODEL)
-    if "lpac" in args.controllers and not model.is_file():
-        raise SystemExit(f"--model: LPAC checkpoint '{model}' does not exist")
-    model_sha = sha256_file(model) if "lpac" in args.controllers else ""
+    model_file = Path(args.model or DEFAULT_MODEL)
+    if "lpac" in args.controllers and not model_file.is_file():
+        raise SystemExit(f"--model: LPAC checkpoint '{model_file}' does not exist")
+    model_sha = sha256_file(model_file) if "lpac" in args.controllers else ""
     keys = {j: (job_path(out, *j), job_key(base, *j, model_sha)) for j in jobs_of(args)}
     todo = to_run(keys, "--out")          # resume: what is there must have been made by these settings
     (out / "results").mkdir(parents=True, exist_ok=True)
@@ -210,9 +209,8 @@ def main(argv=None):
     try:
         with make_executor(args.workers) as ex:
             model = share_file(ex, args.model) if args.model and "lpac" in args.controllers else None
-            jobs = [(r, e, c, rule, base, model, keys[(r, e, c, rule)][1]) for r, e, c, rule in todo]
-            run_writing(ex, run_job, jobs, lambda job, result: write_result(job_path(out, *job[:4]), result),
-                        "episodes")
+            jobs = [(r, e, c, rule, base, model) for r, e, c, rule in todo]
+            run_writing(ex, run_job, jobs, lambda job, result: write_result(*keys[job[:4]], result), "episodes")
     except ExecutorError as exc:
         raise SystemExit(f"error: {exc}") from None
     res = load_results(args, out)

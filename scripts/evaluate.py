@@ -60,7 +60,7 @@ def job_path(out: Path, env: int, controller: str, mu) -> Path:
 
 def run_job(job) -> dict:
     """One episode on a worker; the config's tables and the model travel with the job (no shared files)."""
-    args, env, controller, mu, tables, model, key = job
+    args, env, controller, mu, tables, model = job
     import torch
     torch.set_num_threads(1)
     from robot_node.registry import make_controller
@@ -73,7 +73,7 @@ def run_job(job) -> dict:
     elapsed = time.perf_counter() - t
     return dict(costs=np.stack([r.costs for r in records]), lam=np.stack([r.lam for r in records]),
                 thresholds=np.array([]) if setup.thresholds is None else setup.thresholds,
-                seconds=elapsed, steps=len(records) - 1, key=np.array(key))
+                seconds=elapsed, steps=len(records) - 1)
 
 
 def job_config(args, tables: dict, mu):
@@ -107,8 +107,9 @@ def check_model(model_file: Path, tables: dict) -> None:
         raise SystemExit(f"--model: {exc}") from None
 
 
-def write_result(path: Path, result: dict) -> None:
-    write_npz_atomic(path, **result)      # a file in results/ is always a whole episode
+def write_result(path: Path, key: str, result: dict) -> None:
+    """One episode's result with the key of what made it (scripts/result_key.py); always whole."""
+    write_npz_atomic(path, key=np.array(key), **result)
 
 
 def load(out: Path, envs, controllers, mu):
@@ -239,10 +240,8 @@ def main():
     from scripts.evaluate import run_job as job_fn      # by module name: workers cannot import __main__
     with executor as ex:
         model = share_file(ex, model_file) if any(j[2].startswith("lpac") for j in todo) else None
-        todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None, keys[(e, c, mu)][1])
-                for a, e, c, mu in todo]
-        run_writing(ex, job_fn, todo, lambda job, result: write_result(job_path(out, *job[1:4]), result),
-                    "episodes")
+        todo = [(a, e, c, mu, tables, model if c.startswith("lpac") else None) for a, e, c, mu in todo]
+        run_writing(ex, job_fn, todo, lambda job, result: write_result(*keys[job[1:4]], result), "episodes")
     wall = time.time() - t0
     ran = len(todo)
     from world_sim.config import load_config

@@ -101,7 +101,7 @@ def shard_path(args: Args, env: int) -> Path:
 
 def generate_env(job) -> dict:
     """One environment's samples on a worker; the config and the policy travel with the job."""
-    args, env, tables, policy_file, key = job
+    args, env, tables, policy_file = job
     import torch
     torch.set_num_threads(1)
     cfg = make_env_config(args, tables)
@@ -121,7 +121,7 @@ def generate_env(job) -> dict:
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
     steps, inputs, adj, actions, pos = zip(*samples)
     return dict(step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
-                actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env, key=np.array(key))
+                actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)
 
 
 def shard_key(args: Args, tables: dict, env: int, policy_sha256: str) -> str:
@@ -131,8 +131,9 @@ def shard_key(args: Args, tables: dict, env: int, policy_sha256: str) -> str:
                     expert_prob=args.expert_prob if policy_sha256 else 1.0)
 
 
-def write_shard(path: Path, shard: dict) -> None:
-    write_npz_atomic(path, **shard)       # a shard_*.npz on disk is always whole
+def write_shard(path: Path, key: str, shard: dict) -> None:
+    """One environment's shard with the key of what made it (scripts/result_key.py); always whole."""
+    write_npz_atomic(path, key=np.array(key), **shard)
 
 
 def main():
@@ -153,8 +154,8 @@ def main():
     from scripts.generate_dataset import generate_env as job_fn     # by module name, not __main__ (Dask)
     with executor as ex:
         policy = share_file(ex, args.policy) if args.policy and todo else None
-        jobs = [(args, e, tables, policy, keys[e][1]) for e in todo]
-        run_writing(ex, job_fn, jobs, lambda job, shard: write_shard(shard_path(args, job[1]), shard), "envs")
+        jobs = [(args, e, tables, policy) for e in todo]
+        run_writing(ex, job_fn, jobs, lambda job, shard: write_shard(*keys[job[1]], shard), "envs")
     written, skipped = len(todo), len(envs) - len(todo)
     shards = len(list(Path(args.out).glob("shard_*.npz")))
     print(f"envs_written={written} envs_skipped={skipped} shards={shards} out={args.out}")

@@ -88,10 +88,10 @@ class Graphs:
 
     Graph g is row ``local[g]`` of group ``group[g]``; ``env[g]`` is its environment's seed."""
 
-    def __init__(self, shards: list[Path], channels: int | None = None):
-        # Two passes: the array headers first, then each shard copied into its place.  Concatenating
-        # lists instead held every input twice (a 15 GB data set would need 30 GB).
-        heads = [shard_shapes(f) for f in shards]
+    def __init__(self, shards: list[Path], channels: int | None = None, heads: list[dict] | None = None):
+        # Two passes: the array headers (``shard_shapes``, or ``heads`` read already), then each shard
+        # copied into its place.  Concatenating lists instead held every input twice.
+        heads = heads if heads is not None else [shard_shapes(f) for f in shards]
         self.channels = sorted({h["inputs"][2] for h in heads})
         if channels is None and len(self.channels) > 1:
             raise ValueError(f"the shards mix input channels {self.channels}: say how many to keep")
@@ -176,12 +176,12 @@ def shard_files(folders: str) -> list[Path]:
     return shards
 
 
-def input_channels(shards: list[Path], cfg) -> int:
+def input_channels(heads: list[dict], cfg) -> int:
     """How many of the shards' input channels the config's network takes: all of them, or the
     paper's 4 of 6-channel (multi-scale) shards, which come first (a 4-channel run on the same
     data).  Anything else stops with a clear error."""
     want = num_channels(cfg)
-    have = sorted({int(shard_shapes(f)["inputs"][2]) for f in shards})
+    have = sorted({int(h["inputs"][2]) for h in heads})
     if have == [want] or (cfg.sensing.fine_map_px == 0 and have == [want + 2]):
         return want
     raise SystemExit(f"the shards' inputs have {have} channels, the config's network takes {want} "
@@ -199,8 +199,8 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(args.config)
     shards = shard_files(args.data)
-    channels = input_channels(shards, cfg)
-    data = Graphs(shards, channels)            # only the channels the network takes are loaded
+    heads = [shard_shapes(f) for f in shards]
+    data = Graphs(shards, input_channels(heads, cfg), heads)   # only the channels the network takes
     envs = np.unique(data.env)
     rng = np.random.default_rng(args.seed)
     val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)

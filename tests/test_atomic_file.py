@@ -11,8 +11,8 @@ def _writers():
     from scripts.sweep import JobKey, write_result as sweep_result
     key = JobKey(config_sha256="ab" * 32, seed=7, controller="ccvt")
     return {
-        "evaluate": lambda folder, arrays: evaluate_result(folder / "env00007_ccvt.npz", arrays),
-        "generate_dataset": lambda folder, arrays: write_shard(folder / "shard_00007.npz", arrays),
+        "evaluate": lambda folder, arrays: evaluate_result(folder / "env00007_ccvt.npz", "{}", arrays),
+        "generate_dataset": lambda folder, arrays: write_shard(folder / "shard_00007.npz", "{}", arrays),
         "sweep": lambda folder, arrays: sweep_result(key.path(folder), key, arrays),
     }
 
