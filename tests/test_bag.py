@@ -33,7 +33,8 @@ def run_graph(cfg, missing=(), extra=None) -> dict:
         if topic in missing:
             continue
         nodes = spec.publishers or {f"/{topic.split('/')[1]}/standin_driver": 1}
-        graph[topic] = [Endpoint(node, spec.type, True, topic in latched) for node, k in nodes.items() for _ in range(k)]
+        graph[topic] = [Endpoint(node, spec.type, True, topic in latched)
+                        for node, k in nodes.items() for _ in range(k)]
     for topic, ends in (extra or {}).items():
         graph[topic] = graph.get(topic, []) + ends
     return graph
@@ -101,6 +102,30 @@ def test_foreign_publishers_types_and_topics_do_not_steer_it():
     assert core.foreign_types == {"/coverage/costs std_msgs/msg/String": ["/intruder"]}
     assert set(core.foreign_topics) == {"/intruder/chatter", "/robot_7/gnn"}     # robot 7 is not of this run
     assert "/intruder/chatter" not in core.subscribed and "/robot_7/gnn" not in core.subscribed
+
+
+def test_a_publisher_seen_before_its_node_name_is_listed_by_the_name_that_arrives_later():
+    """The graph can show a publisher before its node's info (rmw's UNKNOWN_NODE); the summary must name
+    it once a later poll does (CI once listed the intruder as _NODE_NAME_UNKNOWN_), and a topic of
+    ours first seen that way is recorded, not listed as foreign."""
+    cfg = cfg3()
+    core = BagCore(cfg, 0.0, frozenset(bag.typestore().fielddefs))
+    unknown = bag.UNKNOWN_NODE
+
+    def poll(node_costs, node_viz, never, t):
+        extra = {"/coverage/costs": [Endpoint(node_costs, "std_msgs/msg/String", True, True, gid="aa"),
+                                     Endpoint(never, "std_msgs/msg/String", True, True, gid="bb")],
+                 "/world/extra": [Endpoint(node_viz, "visualization_msgs/msg/MarkerArray", True, True, gid="cc")]}
+        return core.on_graph(run_graph(cfg, extra=extra), matched_all(core), t)
+
+    poll(unknown, unknown, unknown, 1.0)
+    assert "/world/extra" not in core.subscribed and set(core.foreign_topics) == {"/world/extra"}
+    assert core.foreign_types == {"/coverage/costs std_msgs/msg/String": [unknown]}
+    poll("/intruder", "/world_sim", unknown, 2.0)
+    poll(unknown, "/world_sim", unknown, 3.0)            # a name once known is not forgotten
+    assert core.foreign_types == {"/coverage/costs std_msgs/msg/String": ["/intruder", unknown]}  # bb: never named
+    assert "/world/extra" in core.subscribed and core.foreign_topics == {}
+    assert core.summary()["foreign_types"] == core.foreign_types
 
 
 def test_other_topics_of_the_run_are_recorded_late_ones_flagged_unknown_types_listed():

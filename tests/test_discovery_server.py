@@ -57,7 +57,7 @@ def test_the_server_receives_only_on_loopback(tmp_path):
     port = int(address.rsplit(":", 1)[1])
     listing = "\n".join("  %s %s:%d -> %s" % s for s in bound)
     assert ("udp", "127.0.0.1", port, "0.0.0.0:0") in bound, listing
-    assert not off_loopback(bound), f"the server binds a receiving socket outside 127.0.0.1:\n{listing}"
+    assert not off_loopback(bound, [0, domain]), f"the server binds a receiving socket outside 127.0.0.1:\n{listing}"
     assert all(s[1] in LOOPBACK for s in bound if s[2] == port or 7400 <= s[2] < 7650), listing
     log = (tmp_path / "discovery_server.log").read_text()
     assert "Participant Type:   SERVER" in log, log

@@ -182,18 +182,20 @@ def _ephemeral_ports() -> range:
     return range(lo, hi + 1)
 
 
-def rtps_port(port: int) -> bool:
-    """A well-known RTPS port of a ROS domain (7400 + 250 d + offsets 0..249, d = 0..101: ROS 2's
-    domain range on Linux, below the kernel's ephemeral ports)."""
-    return 7400 <= port < 7400 + 250 * 102
+def rtps_port(port: int, domains) -> bool:
+    """A well-known RTPS port of one of `domains` (7400 + 250 d + offsets 0..249).
+
+    Per domain, not for all of 0..101: domain 101's ports (32650..32899) overlap the kernel's
+    ephemeral range (from 32768), so a send-only socket there was once taken for an RTPS port."""
+    return any(7400 + 250 * d <= port < 7400 + 250 * (d + 1) for d in domains)
 
 
-def off_loopback(sockets) -> list:
+def off_loopback(sockets, domains) -> list:
     """Sockets bound outside 127.0.0.1, but the rmw transport's send-only ones: UDP, ephemeral port,
-    no RTPS port, not connected."""
+    no RTPS port of `domains`, not connected."""
     eph = _ephemeral_ports()
     return [s for s in sockets if s[1] not in LOOPBACK
-            and not (s[0].startswith("udp") and s[2] in eph and not rtps_port(s[2]) and s[3].endswith(":0"))]
+            and not (s[0].startswith("udp") and s[2] in eph and not rtps_port(s[2], domains) and s[3].endswith(":0"))]
 
 
 # ----------------------------------------------------------------------------- processes
@@ -276,12 +278,12 @@ def test_node_receives_only_on_loopback_and_talks():
     for pid, (bound, n_fds) in socks.items():
         listing = "\n".join("  %s %s:%d -> %s" % s for s in bound)
         assert any(s[2] in meta_ports for s in bound), f"pid {pid}: no RTPS socket found in /proc:\n{listing}"
-        assert not off_loopback(bound), f"pid {pid} binds a receiving socket outside 127.0.0.1:\n{listing}"
-        assert not [s for s in bound if s[1] not in LOOPBACK and rtps_port(s[2])], listing
+        assert not off_loopback(bound, [domain]), f"pid {pid} binds a receiving socket outside 127.0.0.1:\n{listing}"
+        assert not [s for s in bound if s[1] not in LOOPBACK and rtps_port(s[2], [domain])], listing
         # the profile's 4 MiB receive buffer on every RTPS port (the kernel reports twice the request,
         # capped at net.core.rmem_max; 208 KB default buffers dropped fragments under load)
         rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
-        small = {port: b for port, b in rcvbuf[pid].items() if rtps_port(port) and b < min(4 << 20, rmem_max)}
+        small = {port: b for port, b in rcvbuf[pid].items() if rtps_port(port, [domain]) and b < min(4 << 20, rmem_max)}
         assert rcvbuf[pid] and not small, f"pid {pid}: receive buffers below the profile's: {small} of {rcvbuf[pid]}"
     hung = [p.proc.pid for p in peers if p.proc.returncode == 75 and "teardown_hung" in p.err]
     if hung:  # work done, then the known upstream teardown hang: its shared memory is orphaned
@@ -307,7 +309,7 @@ def test_many_participants_discover_each_other():
             seen = wait_for(lambda: all(p.has("peers ") for p in peers), WAIT_S, peers)
             t_seen = time.monotonic()
             off = [(p.proc.pid, s) for p in peers if p.proc.poll() is None
-                   for s in off_loopback(bound_inet_sockets(p.proc.pid)[0])]
+                   for s in off_loopback(bound_inet_sockets(p.proc.pid)[0], [domain])]
         finally:
             killed = stop_all(peers)
             if killed:
@@ -343,7 +345,7 @@ def main(argv: list[str]) -> int:
         finally:
             if stop_all([peer]):
                 ros_env.shm_clean(os.path.dirname(sys.executable))
-    return 1 if off_loopback(bound) else 0
+    return 1 if off_loopback(bound, [domain]) else 0
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ RUN_ID_KEY = "coverage.run_id"
 FORMAT_KEY = "coverage.bag_format"
 FORMAT = "1"
 MAX_LISTED = 64                       # foreign topics / types listed in the summary (the rest counted)
+UNKNOWN_NODE = "_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_"   # rmw's name until the node's info arrives
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class Endpoint:
     reliable: bool
     transient_local: bool
     type_hash: str = ""                # RIHS01_..., '' when unknown
+    gid: str = ""                      # the endpoint's GID (hex), '' when unknown
 
 
 @dataclass(frozen=True)
@@ -140,6 +142,25 @@ def _listed(items: dict, value) -> None:
         items.setdefault(value[0], value[1])
 
 
+def _note_publishers(items: dict, key: str, ends: list[Endpoint]) -> None:
+    """Remember each publisher's latest node name under ``key``, by GID: the graph can show a
+    publisher before its node's name arrives (UNKNOWN_NODE), and a later poll names it.  Bounded, so
+    a flood of forgers cannot grow it."""
+    if key not in items and len(items) >= MAX_LISTED:
+        return
+    seen = items.setdefault(key, {})
+    for e in ends:
+        ident = e.gid or e.node
+        if ident not in seen and len(seen) >= MAX_LISTED:
+            continue
+        if e.node != UNKNOWN_NODE or ident not in seen:
+            seen[ident] = e.node
+
+
+def _named(items: dict) -> dict:
+    return {k: sorted(set(v.values())) for k, v in items.items()}
+
+
 @dataclass
 class BagCore:
     cfg: Config
@@ -159,8 +180,8 @@ class BagCore:
         self.messages: Counter = Counter()       # topic -> messages written
         self.bytes: Counter = Counter()          # topic -> payload bytes written
         self.dropped: Counter = Counter()        # (topic, kind) -> count
-        self.foreign_types: dict = {}            # "topic type" -> publisher nodes
-        self.foreign_topics: dict = {}           # topic -> publisher nodes
+        self._foreign_types: dict = {}           # "topic type" -> {publisher GID: node}
+        self._foreign_topics: dict = {}          # topic -> {publisher GID: node}
         self.unknown_types: dict = {}            # topic -> type (published by the run, no definition)
         self.hash_mismatch: dict = {}            # "topic type" -> {graph, typestore}
         self.failed: dict = {}                   # topic -> why subscribing failed
@@ -172,6 +193,17 @@ class BagCore:
     @property
     def ready(self) -> bool:
         return self.ready_s is not None
+
+    @property
+    def foreign_types(self) -> dict:
+        """"topic type" -> the nodes that publish a topic of this run with another type."""
+        return _named(self._foreign_types)
+
+    @property
+    def foreign_topics(self) -> dict:
+        """topic -> its publishers, for topics no node of this run publishes (one that later turned
+        out to be ours, first seen before its node's name, is not listed)."""
+        return {t: nodes for t, nodes in _named(self._foreign_topics).items() if t not in self.subscribed}
 
     def _publishers_present(self, spec: TopicSpec, ends: list[Endpoint]) -> list[Endpoint] | None:
         """The run's publishers of the topic's type, once all expected ones are in the graph."""
@@ -191,10 +223,8 @@ class BagCore:
                 continue
             spec = self.topics.get(topic)
             if spec is not None:
-                for e in ends:
-                    if e.type != spec.type:
-                        _listed(self.foreign_types, (f"{topic} {e.type}", sorted({x.node for x in ends
-                                                                                 if x.type == e.type})))
+                for kind in sorted({e.type for e in ends} - {spec.type}):
+                    _note_publishers(self._foreign_types, f"{topic} {kind}", [e for e in ends if e.type == kind])
             if topic in self.subscribed or topic in self.failed:
                 continue
             if spec is not None:
@@ -207,7 +237,7 @@ class BagCore:
             ours = [e for e in ends if e.node in self.nodes]
             if not ours:
                 if ends:
-                    _listed(self.foreign_topics, (topic, sorted({e.node for e in ends})))
+                    _note_publishers(self._foreign_topics, topic, ends)
                 continue
             kind = sorted({e.type for e in ours})[0]
             if kind not in self.known_types:

@@ -70,7 +70,7 @@ def make_node(base):
                 graph[topic] = [bag.Endpoint(f"{i.node_namespace.rstrip('/')}/{i.node_name}", i.topic_type,
                                              i.qos_profile.reliability == ReliabilityPolicy.RELIABLE,
                                              i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL,
-                                             str(i.topic_type_hash))
+                                             str(i.topic_type_hash), bytes(i.endpoint_gid).hex())
                                 for i in self.get_publishers_info_by_topic(topic)]
             matched = {t: s.get_publisher_count() for t, s in self.subs.items()}
             was_ready = self.core.ready
