@@ -35,7 +35,7 @@ from . import core as rcore
 
 OPTIONS = {"robot_id": (0, "robot index i (namespace robot_<i>)"),
            "controller": ("dcvt", "lpac or dcvt"),
-           "model_path": ("", "LPAC checkpoint ('' = robot_node/models/lpac_cpu.pt)"),
+           "model_path": ("", "LPAC model: a shipped variant or a checkpoint file ('' = the default variant)"),
            "run_dir": ("", "run folder for the per-step trace ('' = no trace)"),
            "trace_inputs": (False, "log the LPAC input image per step (tests)")}
 
@@ -57,8 +57,8 @@ class RobotNode(Node):
             import torch
             torch.set_num_threads(1)
             from .lpac import LpacPolicy
-            from .registry import DEFAULT_MODEL
-            policy = LpacPolicy.load(opts["model_path"] or DEFAULT_MODEL, cfg)
+            from .model_files import resolve_model
+            policy = LpacPolicy.load(resolve_model(opts["model_path"]), cfg)
         else:
             from . import controllers  # noqa: F401 - imported now (torch with it), not in the first step
         self.core = rcore.RobotCore(cfg, robot, opts["controller"], policy, bool(opts["trace_inputs"]),

@@ -7,10 +7,11 @@ import numpy as np
 
 from world_sim.config import Config
 from .controllers import CONTROLLERS, CvtController, SwarmView
+from .model_files import DEFAULT_VARIANT, MODEL_VARIANTS, resolve_model
 from .perception import MapChannelCache, swarm_inputs
 
 CONTROLLER_NAMES = CONTROLLERS + ("lpac", "lpac_delayed")
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "lpac_cpu.pt"
+DEFAULT_MODEL = MODEL_VARIANTS[DEFAULT_VARIANT].path
 
 
 class LpacController:
@@ -19,7 +20,7 @@ class LpacController:
 
     def __init__(self, cfg: Config, model_path: str | Path | None = None, may_differ: tuple = ()):
         from .lpac import LpacPolicy, retain_freed_memory
-        self.policy = LpacPolicy.load(model_path or DEFAULT_MODEL, cfg, may_differ)
+        self.policy = LpacPolicy.load(resolve_model(model_path), cfg, may_differ)
         retain_freed_memory()       # the swarm's activations are reused step after step
         self.map_cache = MapChannelCache()
 

@@ -49,7 +49,8 @@ def build_parser():
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--seed", type=int, default=SEED, help="env e uses seed + e")
     ap.add_argument("--config", default=None)
-    ap.add_argument("--model", default=None, help="LPAC checkpoint (default: the shipped model)")
+    ap.add_argument("--model", default=None, help="LPAC model: a shipped variant or a checkpoint file "
+                    "(default: the default variant)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="runs/empty_cells")
     return ap
@@ -197,18 +198,16 @@ def main(argv=None):
         raise SystemExit(f"error: {exc}") from None
     out = Path(args.out)
     base = cfg.to_dict()
-    from robot_node.registry import DEFAULT_MODEL
-    model_file = Path(args.model or DEFAULT_MODEL)
-    if "lpac" in args.controllers and not model_file.is_file():
-        raise SystemExit(f"--model: LPAC checkpoint '{model_file}' does not exist")
-    model_sha = sha256_file(model_file) if "lpac" in args.controllers else ""
+    from scripts.evaluate import model_choice
+    model_file = model_choice(args.model) if "lpac" in args.controllers else None
+    model_sha = sha256_file(model_file) if model_file else ""
     keys = {j: (job_path(out, *j), job_key(base, *j, model_sha)) for j in jobs_of(args)}
     todo = to_run(keys, "--out")          # resume: what is there must have been made by these settings
     (out / "results").mkdir(parents=True, exist_ok=True)
     from scripts.evaluate import write_result
     try:
         with make_executor(args.workers) as ex:
-            model = share_file(ex, args.model) if args.model and "lpac" in args.controllers else None
+            model = share_file(ex, model_file) if model_file else None
             jobs = [(r, e, c, rule, base, model) for r, e, c, rule in todo]
             run_writing(ex, run_job, jobs, lambda job, result: write_result(*keys[job[:4]], result), "episodes")
     except ExecutorError as exc:

@@ -46,7 +46,8 @@ def build_parser():
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", default=None)
-    ap.add_argument("--model", default=None, help="LPAC checkpoint (default: the shipped model)")
+    ap.add_argument("--model", default=None, help="LPAC model: a shipped variant (robot_node/model_files.py) "
+                    "or a checkpoint file (default: the default variant)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--scheduler", default=None, help="run on the Dask cluster at tcp://HOST:PORT (default: local)")
     ap.add_argument("--out", default="runs/eval")
@@ -90,6 +91,15 @@ def job_key(args, tables: dict, env: int, controller: str, mu, model_sha256: str
     """What makes a result: the episode's config, its seed, the controller and (LPAC) the model."""
     return make_key(config_sha256=config_digest(job_config(args, tables, mu)), seed=args.seed + env,
                     controller=controller, model_sha256=model_sha256 if controller.startswith("lpac") else "")
+
+
+def model_choice(choice: str | None) -> Path:
+    """--model: a shipped variant's name or a checkpoint file (one line when it is neither)."""
+    from robot_node.model_files import ModelFileError, resolve_model
+    try:
+        return resolve_model(choice)
+    except ModelFileError as exc:
+        raise SystemExit(f"--model: {exc}") from None
 
 
 def check_model(model_file: Path, tables: dict) -> None:
@@ -215,16 +225,16 @@ def main():
             check_scheduler(args.scheduler)
     except (ConfigError, ExecutorError) as exc:
         raise SystemExit(str(exc)) from None
-    from robot_node.registry import DEFAULT_MODEL
-    model_file = Path(args.model or DEFAULT_MODEL)
-    if any(c.startswith("lpac") for c in controllers):
+    uses_lpac = any(c.startswith("lpac") for c in controllers)
+    model_file = model_choice(args.model) if uses_lpac else None
+    if uses_lpac:
         check_model(model_file, tables)
     out = Path(args.out)
     envs = list(range(args.envs))
     # Slowest controllers first keeps both cores busy to the end.
     order = {"dcvt": 0, "lpac": 1, "sfcc": 2, "ccvt": 3, "clairvoyant": 4}
     jobs = [(args, e, c, mu) for mu in mus for e in envs for c in sorted(controllers, key=lambda c: order.get(c, 0))]
-    model_sha = sha256_file(model_file) if any(c.startswith("lpac") for c in controllers) else ""
+    model_sha = sha256_file(model_file) if uses_lpac else ""
     try:
         keys = {j[1:]: (job_path(out, *j[1:]), job_key(args, tables, *j[1:], model_sha)) for j in jobs}
     except ConfigError as exc:

@@ -101,9 +101,9 @@ def run_env(job) -> list:
     import torch
     torch.set_num_threads(1)
     from robot_node.lpac import LpacPolicy
-    from robot_node.registry import DEFAULT_MODEL
+    from robot_node.model_files import resolve_model
     cfg = make_env_config(args)
-    policy = LpacPolicy.load(args.model or DEFAULT_MODEL, cfg)
+    policy = LpacPolicy.load(resolve_model(args.model), cfg)
     m_per_px = cfg.world.resolution_m_per_px
     half_crop_m = cfg.sensing.local_map_px / 2 * m_per_px
     cnn_pixel_m = cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * m_per_px

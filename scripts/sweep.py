@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.lpac import GENERALIZATION_KEYS  # noqa: E402
+from robot_node.model_files import DEFAULT_VARIANT  # noqa: E402
 from robot_node.registry import CONTROLLER_NAMES, DEFAULT_MODEL  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
                               share_file)  # noqa: E402
@@ -66,7 +67,8 @@ def build_parser():
     ap.add_argument("--out", default="runs/sweep", help="results/ (shared by all experiments) and one folder per experiment")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes (without --scheduler)")
     ap.add_argument("--scheduler", default=None, help="tcp://HOST:PORT of a Dask scheduler (default: local processes)")
-    ap.add_argument("--model", default=None, help=f"LPAC checkpoint (default: {DEFAULT_MODEL.name}, the shipped model)")
+    ap.add_argument("--model", default=None, help=f"LPAC model: a shipped variant or a checkpoint file (default: "
+                    f"{DEFAULT_VARIANT}, {DEFAULT_MODEL.name})")
     ap.add_argument("--envs", type=int, default=None, help="environments per setting instead of the file's (smoke runs)")
     ap.add_argument("--steps", type=int, default=None, help="episode steps instead of 500 (smoke runs)")
     ap.add_argument("--connect-timeout-s", type=float, default=20.0, help="how long to wait for --scheduler to answer")
@@ -280,8 +282,6 @@ def check_out(out: Path) -> None:
 def check_model(model: Path, experiments: list[Experiment]) -> None:
     """The checkpoint loads for every LPAC setting (the keys it may differ in are the experiment's)."""
     from robot_node.lpac import CheckpointError, LpacPolicy, _model_keys
-    if not model.is_file():
-        raise SweepError(f"--model: LPAC model file '{model}' does not exist")
     done = set()
     for exp in experiments:
         if not any(is_lpac(c) for c in exp.controllers):
@@ -321,8 +321,13 @@ def parse(argv=None):
             raise SweepError(f"--docs: {exc}") from None
         except ValueError as exc:
             raise SweepError(f"--docs: {exc}") from None
-    model = Path(args.model) if args.model else DEFAULT_MODEL
+    model = None
     if any(is_lpac(c) for e in experiments for c in e.controllers):
+        from robot_node.model_files import ModelFileError, resolve_model
+        try:
+            model = resolve_model(args.model)
+        except ModelFileError as exc:
+            raise SweepError(f"--model: {exc}") from None
         check_model(model, experiments)
     return args, experiments, out, model
 

@@ -53,7 +53,8 @@ _OPTIONS = [
     ("overwrite", "--overwrite", dict(action="store_true", help="remove an earlier run's files from --out first")),
     ("config", "--config", dict(default=None, help="TOML config (defaults: the paper's)")),
     ("seed", "--seed", dict(type=int, default=None, help="environment seed (default: the config's)")),
-    ("model", "--model", dict(default=None, help="LPAC checkpoint (default: robot_node/models/lpac_cpu.pt)")),
+    ("model", "--model", dict(default=None, help="LPAC model: a shipped variant "
+                                         "(robot_node/model_files.py) or a checkpoint file (default: the default variant)")),
     ("spawn", "--spawn", dict(default="fork", choices=("fork", "exec"),
                               help="fork: nodes forked from one pre-imported server; exec: python -m per node")),
     ("ros_prefix", "--ros-prefix", dict(default="", help="exec spawn: run each node's ROS executable "
@@ -289,11 +290,11 @@ def _check_model(spec: LaunchSpec, cfg: Config) -> Path | None:
     if spec.controller != "lpac":
         return None
     from robot_node.lpac import CheckpointError, LpacPolicy
-    from robot_node.registry import DEFAULT_MODEL
-    model = Path(spec.model) if spec.model else DEFAULT_MODEL
+    from robot_node.model_files import ModelFileError, resolve_model
     try:
+        model = resolve_model(spec.model)
         LpacPolicy.load(model, cfg)
-    except CheckpointError as exc:
+    except (CheckpointError, ModelFileError) as exc:
         raise LaunchError(f"--model: {exc}") from None
     return model.resolve()
 
