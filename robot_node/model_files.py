@@ -53,8 +53,8 @@ def resolve_model(choice: str | Path | None = None) -> Path:
     if variant is None:
         path = Path(name)
         if not path.is_file():
-            raise ModelFileError(f"model {name!r}: the checkpoint file does not exist, and no shipped variant "
-                                 f"has that name ({', '.join(MODEL_VARIANTS)})")
+            raise ModelFileError(f"LPAC model file '{name}' does not exist, and no shipped variant has "
+                                 f"that name ({', '.join(MODEL_VARIANTS)})")
         return path
     if not variant.path.is_file():
         raise ModelFileError(f"model {name!r}: {variant.path} is missing")

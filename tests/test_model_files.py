@@ -47,5 +47,5 @@ def test_the_evaluator_takes_a_variant_name_and_refuses_an_unknown_one_in_one_li
     run = subprocess.run([sys.executable, "scripts/evaluate.py", "--envs", "1", "--controllers", "lpac",
                           "--model", "no_such_variant", "--out", str(tmp_path / "out")],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert run.returncode != 0 and "--model: model 'no_such_variant'" in run.stderr, run.stderr
+    assert run.returncode != 0 and "--model: LPAC model file 'no_such_variant' does not exist" in run.stderr, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()

@@ -278,7 +278,7 @@ def test_bad_input_is_one_line_before_anything_is_written(tiny, tmp_path):
         ([tiny["experiment"], "--model", tiny["model"], "--scheduler", f"tcp://127.0.0.1:{free_port()}",
           "--connect-timeout-s", "1"],
          "no Dask scheduler answered within 1 s"),
-        ([tiny["experiment"], "--model", tmp_path / "missing.pt"], "checkpoint file does not exist"),
+        ([tiny["experiment"], "--model", tmp_path / "missing.pt"], "missing.pt' does not exist"),
         ([tiny["experiment"]], "was built for another config"),           # the shipped model, the tiny world
         ([bad_toml], "not valid TOML"),
         ([bad_key], "setting 'n4': unknown config key 'robots.num_robot'"),
