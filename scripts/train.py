@@ -18,6 +18,8 @@ is widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
 
     python scripts/train.py --config config/lpac_multiscale.toml --init robot_node/models/lpac_cpu.pt \
         --data data/lpac/multiscale --out runs/train_multiscale
+--widened-lr-scale K gives the widened channels' first-layer weights K times the learning rate (from
+zero, at the shipped rate they barely moved in 90 min: docs/lpac_diagnosis.md, section 9).
 """
 from __future__ import annotations
 
@@ -64,6 +66,8 @@ class Args:
                                         # when 4-channel and the config has sensing.fine_map_px > 0)
     cosine: int = -1                    # cosine lr decay over the budget or the epochs; <0: profile
     checkpoint_minutes: float = 10.0    # mid-epoch saves of OUT/last.pt (0: after every batch)
+    widened_lr_scale: float = 1.0       # learning rate x this for the first-layer weights of the channels that
+                                        # --init was widened with (zero at the start: they learn slowly)
 
 
 def parse_args() -> Args:
@@ -80,7 +84,38 @@ def parse_args() -> Args:
     a.epochs = a.epochs or prof["epochs"]
     a.max_minutes = prof["max_minutes"] if a.max_minutes < 0 else a.max_minutes
     a.cosine = prof["cosine"] if a.cosine < 0 else a.cosine
+    if not a.widened_lr_scale > 0:
+        raise SystemExit(f"--widened-lr-scale must be > 0, got {a.widened_lr_scale}")
     return a
+
+
+class ScaledNewInputs:
+    """The optimiser's step on the first convolution's weights of input channels ``first``.. (the
+    channels a warm start was widened with) made ``scale`` times larger.  Adam's step is per element,
+    so this is exactly a learning rate ``scale`` times larger for those weights and for nothing else;
+    they start at zero, so the network still starts as the checkpoint it was widened from."""
+
+    def __init__(self, weight: torch.Tensor, first: int, scale: float):
+        self.weight, self.first, self.scale = weight, first, scale
+        self._before = None
+
+    def before_step(self):
+        self._before = self.weight.detach()[:, self.first:].clone()
+
+    @torch.no_grad()
+    def after_step(self):
+        new = self.weight[:, self.first:]
+        new += (self.scale - 1.0) * (new - self._before)
+
+
+def scaled_new_inputs(policy: LpacPolicy, scale: float) -> ScaledNewInputs | None:
+    if scale == 1.0:
+        return None
+    first = policy.meta.get("widened_from_channels")
+    if first is None:
+        raise SystemExit("--widened-lr-scale: --init must be a checkpoint with fewer input channels than the "
+                         "config's network (it is widened); this one was not")
+    return ScaledNewInputs(policy.net.perception.convs[0].weight, int(first), scale)
 
 
 class Graphs:
@@ -215,6 +250,7 @@ def main():
         net.action_mean.zero_()
         net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    new_inputs = scaled_new_inputs(policy, args.widened_lr_scale)
     # What the saved batch order indexes into: a resume on other data or another split would train on
     # the wrong graphs.
     split = {"files": data.files, "graphs": len(data), "val_fraction": args.val_fraction, "seed": args.seed}
@@ -286,7 +322,11 @@ def main():
             loss = loss_of(x, a, y)
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if new_inputs:
+                new_inputs.before_step()
             opt.step()
+            if new_inputs:
+                new_inputs.after_step()
             run.add_batch(loss.item(), len(idx), y.shape[0] * y.shape[1])
             bar.set_postfix(loss=f"{run.train_loss:.4f}")
             run.elapsed_s = time.time() - t0

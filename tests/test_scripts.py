@@ -225,6 +225,33 @@ def test_training_loader_keeps_the_shards_values_and_only_the_channels_asked_for
         Graphs([bad])
 
 
+def test_widened_lr_scale_multiplies_the_step_of_the_new_input_weights_only():
+    """Adam steps each weight by about lr on its first step whatever its gradient's size: with the
+    scale, the widened channels' first-layer weights step scale x lr, every other weight as without."""
+    import torch
+    from scripts.train import ScaledNewInputs
+
+    def one_step(scale):
+        torch.manual_seed(0)
+        conv = torch.nn.Conv2d(6, 3, 3)
+        with torch.no_grad():
+            conv.weight[:, 4:] = 0.0                      # widened: zero on the new channels
+        before = conv.weight.detach().clone()
+        opt = torch.optim.Adam(conv.parameters(), lr=1e-3)
+        hook = ScaledNewInputs(conv.weight, 4, scale)
+        conv(torch.randn(2, 6, 5, 5)).square().mean().backward()
+        hook.before_step()
+        opt.step()
+        hook.after_step()
+        return conv.weight.detach() - before, conv.bias.detach().clone()
+
+    (d1, b1), (d10, b10) = one_step(1.0), one_step(10.0)
+    torch.testing.assert_close(d10[:, :4], d1[:, :4], rtol=0, atol=0)
+    torch.testing.assert_close(b10, b1, rtol=0, atol=0)
+    torch.testing.assert_close(d10[:, 4:], 10 * d1[:, 4:])
+    assert d1[:, 4:].abs().max() > 0
+
+
 def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint(tmp_path):
     """sensing.fine_map_px > 0: a 4-channel checkpoint drives DAgger rollouts (widened, it acts as
     itself) that record 6-channel inputs, warm-starts training, and the trained model evaluates; the
@@ -248,6 +275,13 @@ def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint
     assert "epochs_done=1" in run(*train, "--config", str(multiscale), "--init", str(paper))[-1]
     trained = LpacPolicy.load(run_dir / "best.pt", load_config(multiscale))
     assert trained.net.in_channels == 6 and trained.meta["args"]["init"] == str(paper)
+    # the new channels' first-layer weights learn faster with --widened-lr-scale, nothing else changes
+    fast = run(*train[:4], str(tmp_path / "fast"), *train[5:], "--config", str(multiscale), "--init", str(paper),
+               "--widened-lr-scale", "30")
+    assert "epochs_done=1" in fast[-1]
+    w_fast = LpacPolicy.load(tmp_path / "fast" / "best.pt", load_config(multiscale)).net.perception.convs[0].weight
+    w_slow = trained.net.perception.convs[0].weight
+    assert w_fast[:, 4:].abs().sum() > 10 * w_slow[:, 4:].abs().sum() > 0
     evaluate = ["scripts/evaluate.py", "--config", str(multiscale), "--envs", "1", "--robots", "4", "--fields", "2",
                 "--steps", "4", "--controllers", "lpac,lpac_delayed", "--workers", "1"]
     assert run(*evaluate, "--model", str(run_dir / "best.pt"), "--out", str(tmp_path / "eval"))[-1].startswith("envs=1")
@@ -258,6 +292,10 @@ def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint
     four = run(*train[:4], str(tmp_path / "r4"), *train[5:], "--config", str(TINY), "--init", str(paper))
     assert "epochs_done=1" in four[-1]
     assert LpacPolicy.load(tmp_path / "r4" / "best.pt", load_config(TINY)).net.in_channels == 4
+    unwidened = subprocess.run([sys.executable, *train[:4], str(tmp_path / "r4s"), *train[5:], "--config", str(TINY),
+                                "--init", str(paper), "--widened-lr-scale", "30"], cwd=ROOT, capture_output=True,
+                               text=True)
+    assert unwidened.returncode != 0 and "--widened-lr-scale: --init must be" in unwidened.stderr
     # ... but 4-channel data cannot feed a 6-channel network.
     data4 = tmp_path / "data4"
     assert run(*gen[:2], str(TINY), gen[3], str(data4), *gen[5:], "--envs", "1")[-1].startswith("envs_written=1")
