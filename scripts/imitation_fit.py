@@ -27,12 +27,14 @@ from robot_node.perception import neighbour_pixels  # noqa: E402
 from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
-# The last four: degree, the dual's concentration and the neighbour grid, where 64 robots or 8 fields
-# may leave the states the policy was trained on (issue 19's diagnosis).
+# Degree, the dual's concentration and the neighbour grid, where 64 robots or 8 fields may leave the
+# states the policy was trained on (issue 19's diagnosis).  The last two: how well the robot's own
+# information points to the label's goal -- the cosine between the way to the goal of its own map
+# and neighbours (the D-CVT goal) and the way to the label's, for goals within / beyond one pixel.
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
            "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac",
            "cosine_goal_within_pixel", "cosine_goal_beyond_pixel", "degree_mean", "degree_p90", "lambda_max",
-           "neighbour_shared_pixel_frac"]
+           "neighbour_shared_pixel_frac", "own_goal_cosine_within_pixel", "own_goal_cosine_beyond_pixel"]
 
 
 def build_parser():
@@ -60,15 +62,25 @@ def check_args(args):
         raise SystemExit(f"--expert-prob must be in [0, 1) (the policy must drive), got {args.expert_prob}")
 
 
+def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cosine of two (N, 2) arrays; NaN where either row is (nearly) zero."""
+    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    out = np.full(len(a), np.nan)
+    ok = (na > 1e-9) & (nb > 1e-9)
+    out[ok] = np.sum(a * b, 1)[ok] / (na * nb)[ok]
+    return out
+
+
 def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float, comm_radius_m: float,
-             nbr_px: int) -> list:
+             nbr_px: int, own_goals_m: np.ndarray | None = None) -> list:
+    """``own_goals_m``: each robot's goal from its own map and neighbours (the two last columns; NaN
+    without)."""
     e, p = s.expert_velocity, s.policy_velocity
     se, sp = np.linalg.norm(e, axis=1), np.linalg.norm(p, axis=1)
     offset = s.expert_goals_m - s.view.positions_m
     dist = np.linalg.norm(offset, axis=1)
-    cos = np.full(len(e), np.nan)
-    moving = (se > 1e-9) & (sp > 1e-9)
-    cos[moving] = np.sum(e * p, 1)[moving] / (se * sp)[moving]
+    cos = cosines(e, p)
+    own = cosines(own_goals_m - s.view.positions_m, offset) if own_goals_m is not None else np.full(len(e), np.nan)
 
     def mean_of(values):            # NaN where no robot qualifies (nanmean over steps skips it)
         values = values[np.isfinite(values)]
@@ -79,7 +91,8 @@ def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float, 
     return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), mean_of(cos), np.linalg.norm(p - e, axis=1).mean(),
             dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(near),
             mean_of(cos[near]), mean_of(cos[~near]), degree.mean(), np.percentile(degree, 90),
-            float(np.max(s.view.field_weights)), shared_pixel_frac(s.view, comm_radius_m, nbr_px)]
+            float(np.max(s.view.field_weights)), shared_pixel_frac(s.view, comm_radius_m, nbr_px),
+            mean_of(own[near]), mean_of(own[~near])]
 
 
 def shared_pixel_frac(view, comm_radius_m: float, out_px: int) -> float:
@@ -101,6 +114,7 @@ def run_env(job) -> list:
     import torch
     torch.set_num_threads(1)
     from robot_node.lpac import LpacPolicy
+    from robot_node.controllers import decentralized_goals
     from robot_node.model_files import resolve_model
     cfg = make_env_config(args)
     policy = LpacPolicy.load(resolve_model(args.model), cfg)
@@ -108,9 +122,13 @@ def run_env(job) -> list:
     half_crop_m = cfg.sensing.local_map_px / 2 * m_per_px
     cnn_pixel_m = cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * m_per_px
     rows = []
-    driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env),
-                                  lambda s: rows.append(step_row(env, s, half_crop_m, cnn_pixel_m, cfg.comm.comm_radius_m,
-                                                                cfg.sensing.cnn_map_px)), score_policy=True)
+
+    def observe(s: LabelledStep):
+        rows.append(step_row(env, s, half_crop_m, cnn_pixel_m, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px,
+                             decentralized_goals(s.view, cfg)))
+
+    driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env), observe,
+                                  score_policy=True)
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
     return rows
 
@@ -181,8 +199,10 @@ def main():
           f"cos_last_within_pixel={last['cosine_goal_within_pixel']:.3f} "
           f"cos_last_beyond_pixel={last['cosine_goal_beyond_pixel']:.3f} "
           f"policy_speed_last={last['policy_speed_mps']:.3f} expert_speed_last={last['expert_speed_mps']:.3f} "
-          f"goal_median_m_last={last['goal_dist_median_m']:.2f} within_cnn_pixel_pct_last={100 * last['within_cnn_pixel_frac']:.1f} "
-          f"outside_crop_pct={100 * np.mean(r[:, COLUMNS.index('outside_crop_frac')]):.2f}")
+          f"goal_median_m_last={last['goal_dist_median_m']:.2f} "
+          f"within_cnn_pixel_pct_last={100 * last['within_cnn_pixel_frac']:.1f} "
+          f"outside_crop_pct={100 * np.mean(r[:, COLUMNS.index('outside_crop_frac')]):.2f} "
+          f"own_goal_cos_last_within_pixel={last['own_goal_cosine_within_pixel']:.3f}")
 
 
 if __name__ == "__main__":

@@ -140,11 +140,14 @@ def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
     step = LabelledStep(step=7, view=view, expert_goals_m=np.array([[13.0, 14.0], [50.0, 150.0]]),
                         expert_velocity=np.array([[0.6, 0.8], [0.0, 1.0]]), inputs=None,
                         policy_velocity=np.array([[0.6, 0.8], [0.5, 0.0]]), expert_drives=False)
-    row = step_row(3, step, half_crop_m=64.0, cnn_pixel_m=8.0, comm_radius_m=100.0, nbr_px=32)
+    # Robot 0's own goal points the label's way (its goal is within a pixel), robot 1's opposite.
+    own = np.array([[16.0, 18.0], [50.0, 40.0]])
+    row = step_row(3, step, half_crop_m=64.0, cnn_pixel_m=8.0, comm_radius_m=100.0, nbr_px=32, own_goals_m=own)
     assert row[:3] == [3, 7, 0]
     # ... degree 1 each (p90 1), lambda max 0.7; the two neighbours' deposits land on different pixels.
     np.testing.assert_allclose(row[3:], [1.0, 0.75, 0.5, (0.0 + np.hypot(0.5, 1.0)) / 2, 52.5, 52.5, 0.5, 0.5, 1.0, 0.0,
-                                         1.0, 1.0, 0.7, 0.0])
+                                         1.0, 1.0, 0.7, 0.0, 1.0, -1.0])
+    assert np.isnan(step_row(3, step, 64.0, 8.0, 100.0, 32)[-2:]).all()          # no own goals given
 
     cfg = load_config(TINY)
     LpacPolicy.new(cfg).save(tmp_path / "tiny.pt")
