@@ -49,3 +49,15 @@ def test_the_evaluator_takes_a_variant_name_and_refuses_an_unknown_one_in_one_li
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert run.returncode != 0 and "--model: LPAC model file 'no_such_variant' does not exist" in run.stderr, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+
+def test_the_launcher_gives_every_robot_node_the_variants_file(tmp_path):
+    """The launcher resolves --model once; each robot node's model_path is the variant's file (the node
+    itself takes a variant name too: robot_node/node.py resolves model_path the same way)."""
+    from scripts.swarm.spec import LaunchError, LaunchSpec, resolve
+    r = resolve(LaunchSpec(2, 3, "lpac", "fair", str(tmp_path / "run"), model=DEFAULT_VARIANT))
+    robots = [p for p in r.processes if p.name.startswith("robot_")]
+    assert len(robots) == 2 and {p.params["model_path"] for p in robots} == {str(DEFAULT_MODEL.resolve())}
+    with pytest.raises(LaunchError, match="--model: LPAC model file 'no_such_variant' does not exist"):
+        resolve(LaunchSpec(2, 3, "lpac", "fair", str(tmp_path / "run"), model="no_such_variant"))
+    assert not (tmp_path / "run").exists()
