@@ -18,7 +18,6 @@ class ModelVariant:
     file: str          # under robot_node/models/
     sha256: str
     config: str        # the config overlay it runs under, relative to the repo ('' = the defaults)
-    about: str
 
     @property
     def path(self) -> Path:
@@ -26,8 +25,8 @@ class ModelVariant:
 
 
 MODEL_VARIANTS = {
-    "paper": ModelVariant("lpac_cpu.pt", "f189ca929f8086dd4fdfb72dc2dd9c4acb4ab2fa872fee028ca3c3e32e83c89c", "",
-                          "the paper's perception (4 channels: 256 m at 8 m/px), stage 8 of the model card"),
+    # the paper's perception (4 channels: 256 m at 8 m/px), stage 8 of the model card
+    "paper": ModelVariant("lpac_cpu.pt", "f189ca929f8086dd4fdfb72dc2dd9c4acb4ab2fa872fee028ca3c3e32e83c89c", ""),
 }
 DEFAULT_VARIANT = "paper"
 
@@ -36,7 +35,7 @@ class ModelFileError(ValueError):
     """A model choice that names no file, or a shipped file whose bytes are not the shipped ones."""
 
 
-def file_sha256(path: Path) -> str:
+def sha256_file(path: str | Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -58,7 +57,7 @@ def resolve_model(choice: str | Path | None = None) -> Path:
         return path
     if not variant.path.is_file():
         raise ModelFileError(f"model {name!r}: {variant.path} is missing")
-    digest = file_sha256(variant.path)
+    digest = sha256_file(variant.path)
     if digest != variant.sha256:
         raise ModelFileError(f"model {name!r}: {variant.path} has SHA-256 {digest[:16]}..., not the shipped "
                              f"{variant.sha256[:16]}... (a corrupted copy, or a Git LFS pointer?)")

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.executor import (ExecutorError, local_copy, make_executor, run_writing, sha256_file,  # noqa: E402
-                              share_file)
+from robot_node.model_files import sha256_file  # noqa: E402
+from scripts.executor import ExecutorError, local_copy, make_executor, run_writing, share_file  # noqa: E402
 from scripts.result_key import config_digest, make_key, to_run  # noqa: E402
 from world_sim.atomic_file import folder_problem  # noqa: E402
 from world_sim.config import ConfigError, load_config  # noqa: E402

@@ -28,7 +28,8 @@ import numpy as np
 
 from robot_node.registry import CONTROLLER_NAMES  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,
-                              sha256_file, share_file)  # noqa: E402
+                              share_file)  # noqa: E402
+from robot_node.model_files import sha256_file  # noqa: E402
 from scripts.result_key import config_digest, make_key, to_run  # noqa: E402
 from world_sim.atomic_file import write_npz_atomic  # noqa: E402
 from world_sim.config import ConfigError, read_toml  # noqa: E402

@@ -177,14 +177,6 @@ def make_executor(workers: int, scheduler: str | None = None, connect_timeout_s:
 
 
 # -- files the jobs need, sent with them (no shared file system) ---------------------------------
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def share_file(ex, path: str | Path) -> dict:
     """{"sha256", "suffix", "data"}: the file's bytes, sent once per worker (a future on Dask)."""
     data = Path(path).read_bytes()

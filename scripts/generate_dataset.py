@@ -27,7 +27,8 @@ import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from scripts.executor import (ExecutorError, check_scheduler, local_copy, make_executor, run_writing,  # noqa: E402
-                              sha256_file, share_file)
+                              share_file)
+from robot_node.model_files import sha256_file  # noqa: E402
 from scripts.result_key import config_digest, make_key, to_run  # noqa: E402
 from world_sim.atomic_file import write_npz_atomic  # noqa: E402
 from world_sim.config import ConfigError, config_from_dict, read_toml  # noqa: E402

@@ -340,7 +340,7 @@ def main(argv=None):
     except (SweepError, ExecutorError, ConfigError) as exc:
         raise SystemExit(f"sweep.py: {exc}") from None
     uses_lpac = any(is_lpac(c) for e in experiments for c in e.controllers)
-    from scripts.executor import sha256_file
+    from robot_node.model_files import sha256_file
     model_sha = sha256_file(model) if uses_lpac else ""
     jobs = expand(experiments, model_sha)
     todo = run_order(jobs, [k for k in jobs if not k.path(out).is_file()])

@@ -306,18 +306,16 @@ def _stop(p):
     """SIGINT; SIGKILL after 30 s.  The fake has no watchdog against the known DDS teardown hang
     (docs/ros_stack.md): killed, it would leave the segments it maps, so those (and only those: a leak
     of the run under test still shows) are removed."""
+    from scripts.swarm import shm
     from tests.test_loopback_sockets import mapped_shm_files
-    mine = mapped_shm_files(p.pid)
+    mine = {os.path.basename(f) for f in mapped_shm_files(p.pid)}
     p.send_signal(signal.SIGINT)
     try:
         p.wait(timeout=30)
     except subprocess.TimeoutExpired:
         p.kill()
         p.wait()
-        for path in mine:
-            for f in (path, path + "_el"):
-                if os.path.exists(f):
-                    os.unlink(f)
+        shm.remove(mine)
 
 
 def _wait_rows(out: Path, proc, rows: int, timeout_s: float = 120.0):

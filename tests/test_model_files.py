@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from robot_node import model_files
-from robot_node.model_files import DEFAULT_VARIANT, MODEL_VARIANTS, ModelFileError, file_sha256, resolve_model
+from robot_node.model_files import DEFAULT_VARIANT, MODEL_VARIANTS, ModelFileError, resolve_model, sha256_file
 from robot_node.registry import DEFAULT_MODEL
 
 REPO = Path(__file__).resolve().parents[1]
@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("name", sorted(MODEL_VARIANTS))
 def test_each_shipped_file_is_the_one_its_recorded_sha256_names(name):
     variant = MODEL_VARIANTS[name]
-    assert file_sha256(variant.path) == variant.sha256
+    assert sha256_file(variant.path) == variant.sha256
     card = (REPO / "robot_node" / "models" / "README.md").read_text()
     assert f"`{variant.file}`" in card and variant.sha256 in card, "the model card records each shipped file's SHA-256"
     assert not variant.config or (REPO / variant.config).is_file()

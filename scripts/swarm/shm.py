@@ -40,16 +40,29 @@ def unmapped_new(before: set[str], prefix: str = PREFIX) -> set[str]:
     return new - mapped(prefix)
 
 
+def _with_companions(segments) -> list[str]:
+    return [name for seg in sorted(segments)
+            for name in [seg] + [seg + s for s in LOCK_SUFFIXES] + [f"sem.{seg}_mutex"]]
+
+
+def _unlink(names) -> list[str]:
+    removed = []
+    for name in names:
+        try:
+            os.unlink(os.path.join(SHM, name))
+            removed.append(name)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
 def clean(before: set[str], prefix: str = PREFIX) -> list[str]:
     """Remove the unmapped new segments with their lock files and semaphores; returns what was removed."""
-    removed = []
     fresh = snapshot(prefix) - before
-    for seg in sorted(unmapped_new(before, prefix)):
-        for name in [seg] + [seg + s for s in LOCK_SUFFIXES] + [f"sem.{seg}_mutex"]:
-            if name in fresh:
-                try:
-                    os.unlink(os.path.join(SHM, name))
-                    removed.append(name)
-                except FileNotFoundError:
-                    pass
-    return removed
+    return _unlink(n for n in _with_companions(unmapped_new(before, prefix)) if n in fresh)
+
+
+def remove(segments) -> list[str]:
+    """Remove these segments (names in /dev/shm) with their lock files and semaphores, e.g. those of a
+    process known to be dead; returns what was removed."""
+    return _unlink(_with_companions(segments))

@@ -53,8 +53,8 @@ _OPTIONS = [
     ("overwrite", "--overwrite", dict(action="store_true", help="remove an earlier run's files from --out first")),
     ("config", "--config", dict(default=None, help="TOML config (defaults: the paper's)")),
     ("seed", "--seed", dict(type=int, default=None, help="environment seed (default: the config's)")),
-    ("model", "--model", dict(default=None, help="LPAC model: a shipped variant "
-                                         "(robot_node/model_files.py) or a checkpoint file (default: the default variant)")),
+    ("model", "--model", dict(default=None, help="LPAC model: a shipped variant (robot_node/model_files.py) "
+                                                 "or a checkpoint file (default: the default variant)")),
     ("spawn", "--spawn", dict(default="fork", choices=("fork", "exec"),
                               help="fork: nodes forked from one pre-imported server; exec: python -m per node")),
     ("ros_prefix", "--ros-prefix", dict(default="", help="exec spawn: run each node's ROS executable "
