@@ -57,3 +57,59 @@ class ExpertLabelledDriver:
         self.observe(LabelledStep(self.step, view, goals, expert, inputs, policy_v, expert_drives))
         self.step += 1
         return expert if expert_drives else policy_v
+
+
+# -- diagnostic rollouts: the clairvoyant takes over part of the policy's action ----------------------
+TAKEOVER_RULES = ("none", "within_pixel", "beyond_pixel", "expert_speed", "expert_direction")
+
+
+def takeover_velocity(rule: str, expert_v: np.ndarray, policy_v: np.ndarray, goal_offset_m: np.ndarray,
+                      pixel_m: float) -> np.ndarray:
+    """The velocities (N, 2) of a rollout in which the label replaces part of the policy's action,
+    to measure how much of LPAC's gap each part holds (issue 19):
+
+    none: the policy's; within_pixel / beyond_pixel: the label's for the robots whose label goal is
+    closer / not closer than one CNN pixel (``pixel_m``), the policy's for the others; expert_speed:
+    the policy's direction at the label's speed; expert_direction: the label's direction at the
+    policy's speed.  A robot whose policy (resp. label) velocity is zero keeps the label's (resp. 0).
+    """
+    if rule not in TAKEOVER_RULES:
+        raise ValueError(f"takeover rule must be one of {TAKEOVER_RULES}, got {rule!r}")
+    expert_v, policy_v = np.asarray(expert_v, np.float64), np.asarray(policy_v, np.float64)
+    if rule == "none":
+        return policy_v
+    if rule in ("within_pixel", "beyond_pixel"):
+        near = np.linalg.norm(goal_offset_m, axis=1) < pixel_m
+        take = near if rule == "within_pixel" else ~near
+        return np.where(take[:, None], expert_v, policy_v)
+    se, sp = np.linalg.norm(expert_v, axis=1), np.linalg.norm(policy_v, axis=1)
+    if rule == "expert_speed":
+        out = expert_v.copy()
+        moving = sp > 1e-12
+        out[moving] = policy_v[moving] * (se[moving] / sp[moving])[:, None]
+        return out
+    out = np.zeros_like(expert_v)
+    moving = se > 1e-12
+    out[moving] = expert_v[moving] * (sp[moving] / se[moving])[:, None]
+    return out
+
+
+class TakeoverDriver:
+    """Episode controller: the policy drives, with the clairvoyant's label replacing part of its
+    action by ``rule`` (``takeover_velocity``).  A diagnostic: it reads the true field, so it is no
+    controller a robot could run."""
+    needs = {"robot_maps"}
+
+    def __init__(self, policy, rule: str, pixel_m: float):
+        takeover_velocity(rule, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), pixel_m)   # checks the rule
+        self.rule, self.pixel_m, self._last = rule, pixel_m, None
+        self._labelled = ExpertLabelledDriver(policy, 0.0, np.random.default_rng(0), self._keep)
+
+    def _keep(self, s: LabelledStep) -> None:
+        self._last = s
+
+    def __call__(self, view: SwarmView, cfg):
+        self._labelled(view, cfg)
+        s = self._last
+        return takeover_velocity(self.rule, s.expert_velocity, s.policy_velocity,
+                                 s.expert_goals_m - view.positions_m, self.pixel_m)

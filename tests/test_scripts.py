@@ -165,6 +165,56 @@ def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
     assert bad.returncode != 0 and "--expert-prob must be in [0, 1)" in bad.stderr
 
 
+def test_takeover_rules_replace_the_part_of_the_action_they_name():
+    from robot_node.imitation import takeover_velocity
+    expert = np.array([[3.0, 4.0], [0.0, 2.0], [1.0, 0.0], [0.0, 0.0]])
+    policy = np.array([[0.0, 1.0], [1.0, 0.0], [0.0, 0.0], [0.5, 0.0]])
+    offset = np.array([[1.0, 1.0], [30.0, 0.0], [0.0, 7.9], [0.0, 8.0]])      # within 8 m: robots 0 and 2
+    rule = lambda r: takeover_velocity(r, expert, policy, offset, 8.0)  # noqa: E731
+    np.testing.assert_array_equal(rule("none"), policy)
+    np.testing.assert_array_equal(rule("within_pixel"), [expert[0], policy[1], expert[2], policy[3]])
+    np.testing.assert_array_equal(rule("beyond_pixel"), [policy[0], expert[1], policy[2], expert[3]])
+    # the policy's direction at the label's speed (a standing policy keeps the label); and the converse
+    np.testing.assert_allclose(rule("expert_speed"), [[0.0, 5.0], [2.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_allclose(rule("expert_direction"), [[0.6, 0.8], [0.0, 1.0], [0.0, 0.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match="takeover rule must be one of"):
+        rule("half")
+
+
+def test_takeover_none_drives_as_the_lpac_controller_and_the_script_resumes(tmp_path):
+    from dual_coordinator.episode import Episode, EpisodeSetup
+    from robot_node.imitation import TakeoverDriver
+    from robot_node.lpac import LpacPolicy
+    from robot_node.registry import make_controller
+    from world_sim.config import load_config
+
+    cfg = load_config(TINY).replace(**{"robots.num_robots": 4, "fields.num_fields": 2})
+    LpacPolicy.new(cfg).save(tmp_path / "tiny.pt")
+    costs = {}
+    for name, controller in (("lpac", make_controller("lpac", cfg, tmp_path / "tiny.pt")),
+                             ("none", TakeoverDriver(LpacPolicy.load(tmp_path / "tiny.pt", cfg), "none", 8.0))):
+        costs[name] = np.stack([r.costs for r in Episode(EpisodeSetup.make(cfg, seed=3), controller).run(5)])
+    np.testing.assert_allclose(costs["none"], costs["lpac"], rtol=1e-6)
+
+    args = ["scripts/takeover.py", "--config", str(TINY), "--model", str(tmp_path / "tiny.pt"), "--envs", "2",
+            "--robots", "4", "--fields", "2", "--steps", "6", "--rules", "within_pixel,expert_speed",
+            "--workers", "1", "--out", str(tmp_path / "t")]
+    first = run(*args)
+    kv = dict(item.split("=", 1) for item in first[-1].split())
+    assert {"none_over_ccvt", "within_pixel_over_ccvt", "expert_speed_over_ccvt"} <= set(kv)
+    assert len(list((tmp_path / "t" / "results").glob("*.npz"))) == 2 * 5          # 3 rules + C-CVT + clairvoyant
+    assert (tmp_path / "t" / "takeover.png").stat().st_size > 0
+    table = (tmp_path / "t" / "table.csv").read_text().splitlines()
+    head, none = table[0].split(","), dict(zip(table[0].split(","), table[1].split(",")))
+    assert head[0] == "rule" and [r.split(",")[0] for r in table[1:]] == ["none", "within_pixel", "expert_speed"]
+    assert none["over_none_ratio_of_means"] == "1.000" and float(none["gap_closed_pct"]) == 0.0
+    again = run(*args)
+    assert again[-1].split("wall_s")[0] == first[-1].split("wall_s")[0]
+    other = subprocess.run([sys.executable, *args[:-2], "--steps", "5", "--out", str(tmp_path / "t")], cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+    assert other.returncode != 0 and "was made with other settings" in other.stderr
+
+
 def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
     from robot_node.lpac import LpacPolicy
     from scripts.train import Graphs
