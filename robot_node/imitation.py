@@ -61,6 +61,9 @@ class ExpertLabelledDriver:
 
 # -- diagnostic rollouts: the clairvoyant takes over part of the policy's action ----------------------
 TAKEOVER_RULES = ("none", "within_pixel", "beyond_pixel", "expert_speed", "expert_direction")
+# By episode phase: the label drives every robot before / from this step (TakeoverDriver).
+PHASE_STEP = 100
+PHASE_RULES = (f"before_step_{PHASE_STEP}", f"from_step_{PHASE_STEP}")
 
 
 def takeover_velocity(rule: str, expert_v: np.ndarray, policy_v: np.ndarray, goal_offset_m: np.ndarray,
@@ -96,12 +99,13 @@ def takeover_velocity(rule: str, expert_v: np.ndarray, policy_v: np.ndarray, goa
 
 class TakeoverDriver:
     """Episode controller: the policy drives, with the clairvoyant's label replacing part of its
-    action by ``rule`` (``takeover_velocity``).  A diagnostic: it reads the true field, so it is no
-    controller a robot could run."""
+    action by ``rule`` (``takeover_velocity``), or all of it before / from step ``PHASE_STEP``
+    (``PHASE_RULES``).  A diagnostic: it reads the true field, so it is no controller a robot could run."""
     needs = {"robot_maps"}
 
     def __init__(self, policy, rule: str, pixel_m: float):
-        takeover_velocity(rule, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), pixel_m)   # checks the rule
+        if rule not in PHASE_RULES:
+            takeover_velocity(rule, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), pixel_m)   # checks it
         self.rule, self.pixel_m, self._last = rule, pixel_m, None
         self._labelled = ExpertLabelledDriver(policy, 0.0, np.random.default_rng(0), self._keep)
 
@@ -109,7 +113,11 @@ class TakeoverDriver:
         self._last = s
 
     def __call__(self, view: SwarmView, cfg):
+        step = self._labelled.step
         self._labelled(view, cfg)
         s = self._last
+        if self.rule in PHASE_RULES:
+            early = step < PHASE_STEP
+            return s.expert_velocity if early == (self.rule == PHASE_RULES[0]) else s.policy_velocity
         return takeover_velocity(self.rule, s.expert_velocity, s.policy_velocity,
                                  s.expert_goals_m - view.positions_m, self.pixel_m)

@@ -7,7 +7,9 @@ clairvoyant's label replaces part of its action (``robot_node.imitation.takeover
   within_pixel      the label for robots whose label goal is within one CNN pixel (8 m), the policy elsewhere;
   beyond_pixel      the label for the other robots, the policy within one pixel;
   expert_speed      the policy's direction at the label's speed;
-  expert_direction  the label's direction at the policy's speed.
+  expert_direction  the label's direction at the policy's speed;
+  before_step_100   the label for every robot over steps 0-99, the policy after;
+  from_step_100     the policy over steps 0-99, the label after.
 
 C-CVT and the clairvoyant run on the same environments.  Each rule's final max cost is reported against
 C-CVT (mean of per-environment ratios, as evaluate.py's lpac_over_ccvt, and the ratio of means) and
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_node.imitation import TAKEOVER_RULES  # noqa: E402
+from robot_node.imitation import PHASE_RULES, TAKEOVER_RULES  # noqa: E402
 from robot_node.model_files import sha256_file  # noqa: E402
 from scripts.evaluate import (check_model, job_config, job_path, load, model_choice, write_result,  # noqa: E402
                               write_table)
@@ -51,7 +53,7 @@ def build_parser():
     ap.add_argument("--robots", type=int, default=32)
     ap.add_argument("--fields", type=int, default=4)
     ap.add_argument("--steps", type=int, default=500)
-    ap.add_argument("--rules", default=",".join(TAKEOVER_RULES))
+    ap.add_argument("--rules", default=",".join(TAKEOVER_RULES + PHASE_RULES))
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default="runs/takeover")
     ap.set_defaults(formulation="fair")          # what evaluate.job_config reads
@@ -63,9 +65,10 @@ def check_args(args) -> list[str]:
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
     rules = [r for r in args.rules.split(",") if r]
-    unknown = [r for r in rules if r not in TAKEOVER_RULES]
+    known = TAKEOVER_RULES + PHASE_RULES
+    unknown = [r for r in rules if r not in known]
     if unknown or not rules:
-        raise SystemExit(f"--rules: unknown {unknown} (known: {', '.join(TAKEOVER_RULES)})")
+        raise SystemExit(f"--rules: unknown {unknown} (known: {', '.join(known)})")
     if "none" not in rules:
         rules = ["none"] + rules           # every rule is compared with the policy alone
     return rules

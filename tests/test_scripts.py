@@ -197,17 +197,24 @@ def test_takeover_none_drives_as_the_lpac_controller_and_the_script_resumes(tmp_
     np.testing.assert_allclose(costs["none"], costs["lpac"], rtol=1e-6)
 
     args = ["scripts/takeover.py", "--config", str(TINY), "--model", str(tmp_path / "tiny.pt"), "--envs", "2",
-            "--robots", "4", "--fields", "2", "--steps", "6", "--rules", "within_pixel,expert_speed",
+            "--robots", "4", "--fields", "2", "--steps", "6",
+            "--rules", "within_pixel,expert_speed,before_step_100,from_step_100",
             "--workers", "1", "--out", str(tmp_path / "t")]
     first = run(*args)
     kv = dict(item.split("=", 1) for item in first[-1].split())
     assert {"none_over_ccvt", "within_pixel_over_ccvt", "expert_speed_over_ccvt"} <= set(kv)
-    assert len(list((tmp_path / "t" / "results").glob("*.npz"))) == 2 * 5          # 3 rules + C-CVT + clairvoyant
+    assert len(list((tmp_path / "t" / "results").glob("*.npz"))) == 2 * 7          # 5 rules + C-CVT + clairvoyant
     assert (tmp_path / "t" / "takeover.png").stat().st_size > 0
     table = (tmp_path / "t" / "table.csv").read_text().splitlines()
     head, none = table[0].split(","), dict(zip(table[0].split(","), table[1].split(",")))
-    assert head[0] == "rule" and [r.split(",")[0] for r in table[1:]] == ["none", "within_pixel", "expert_speed"]
+    assert head[0] == "rule" and [r.split(",")[0] for r in table[1:]] == \
+        ["none", "within_pixel", "expert_speed", "before_step_100", "from_step_100"]
     assert none["over_none_ratio_of_means"] == "1.000" and float(none["gap_closed_pct"]) == 0.0
+    # 6 steps are all before step 100: the label drives the whole episode in one, none of it in the other
+    cost = lambda env, name: np.load(tmp_path / "t" / "results" / f"env{env:04d}_{name}.npz")["costs"]  # noqa: E731
+    for env in (0, 1):
+        np.testing.assert_array_equal(cost(env, "before_step_100"), cost(env, "clairvoyant"))
+        np.testing.assert_array_equal(cost(env, "from_step_100"), cost(env, "none"))
     again = run(*args)
     assert again[-1].split("wall_s")[0] == first[-1].split("wall_s")[0]
     other = subprocess.run([sys.executable, *args[:-2], "--steps", "5", "--out", str(tmp_path / "t")], cwd=ROOT,
