@@ -97,6 +97,14 @@ def takeover_velocity(rule: str, expert_v: np.ndarray, policy_v: np.ndarray, goa
     return out
 
 
+class _Latest:
+    """The newest labelled step an ExpertLabelledDriver observed."""
+    step: LabelledStep | None = None
+
+    def __call__(self, s: LabelledStep) -> None:
+        self.step = s
+
+
 class TakeoverDriver:
     """Episode controller: the policy drives, with the clairvoyant's label replacing part of its
     action by ``rule`` (``takeover_velocity``), or all of it before / from step ``PHASE_STEP``
@@ -106,16 +114,16 @@ class TakeoverDriver:
     def __init__(self, policy, rule: str, pixel_m: float):
         if rule not in PHASE_RULES:
             takeover_velocity(rule, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), pixel_m)   # checks it
-        self.rule, self.pixel_m, self._last = rule, pixel_m, None
-        self._labelled = ExpertLabelledDriver(policy, 0.0, np.random.default_rng(0), self._keep)
-
-    def _keep(self, s: LabelledStep) -> None:
-        self._last = s
+        self.rule, self.pixel_m = rule, pixel_m
+        # A holder, not a bound method of self: a reference cycle would keep each finished episode's
+        # driver, and the world its last step holds, until the cyclic GC ran (GBs per worker at 64 robots).
+        self._latest = _Latest()
+        self._labelled = ExpertLabelledDriver(policy, 0.0, np.random.default_rng(0), self._latest)
 
     def __call__(self, view: SwarmView, cfg):
         step = self._labelled.step
         self._labelled(view, cfg)
-        s = self._last
+        s = self._latest.step
         if self.rule in PHASE_RULES:
             early = step < PHASE_STEP
             return s.expert_velocity if early == (self.rule == PHASE_RULES[0]) else s.policy_velocity

@@ -13,8 +13,9 @@ and scripts/sweep.py run their jobs through this module.
 
 ``run_writing`` is that loop with a progress bar; on Ctrl-C it stops the local workers and exits
 with one line and status 130, keeping what was written.  On Dask a job whose worker dies is run
-again on another one (the scheduler reschedules it), so a killed worker loses no job; a job that
-raises stops the run with that error, as locally.
+again on another one (the scheduler reschedules it), so a killed worker loses no job; on the local
+pool a killed worker (out of memory) stops the run with one line, keeping what was written, instead
+of waiting for its lost job for ever.  A job that raises stops the run with that error, on both.
 """
 from __future__ import annotations
 
@@ -26,12 +27,13 @@ import signal
 import sys
 import tempfile
 import threading
-from multiprocessing import get_context
+from multiprocessing import TimeoutError as PoolTimeout, get_context
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 SCHEDULER_RE = re.compile(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})")
 CONNECT_TIMEOUT_S = 20.0        # a scheduler that has not answered by then is not there
+WORKER_CHECK_S = 1.0            # how often the local pool looks for a worker that died
 
 
 class ExecutorError(RuntimeError):
@@ -48,6 +50,21 @@ def check_scheduler(address: str) -> str:
 def _ignore_sigint():
     """Workers leave Ctrl-C to the parent, which stops them: one message, not a traceback each."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_worker(started):
+    _ignore_sigint()
+    started.put(os.getpid())
+
+
+def _ended(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        pass
+    return False
 
 
 def _call(fn: Callable, item):
@@ -67,11 +84,28 @@ class LocalPool:
         return value
 
     def run(self, fn: Callable, jobs: Iterable) -> Iterator[tuple]:
+        """A worker that dies (SIGKILL, the kernel's out-of-memory killer) takes its job with it and
+        the pool replaces it without a word, so waiting for that job would never end: every worker
+        reports its PID, and one that has ended while jobs remain stops the run with ExecutorError."""
         jobs = list(jobs)
         if not jobs:
             return
-        with get_context("spawn").Pool(min(self.workers, len(jobs)), initializer=_ignore_sigint) as pool:
-            for index, result in pool.imap_unordered(functools.partial(_call, fn), enumerate(jobs)):
+        ctx = get_context("spawn")
+        started, workers = ctx.SimpleQueue(), set()
+        with ctx.Pool(min(self.workers, len(jobs)), initializer=_start_worker, initargs=(started,)) as pool:
+            results = pool.imap_unordered(functools.partial(_call, fn), enumerate(jobs))
+            for _ in jobs:
+                while True:
+                    try:
+                        index, result = results.next(timeout=WORKER_CHECK_S)
+                        break
+                    except PoolTimeout:          # no result for a while: is every worker still there?
+                        while not started.empty():
+                            workers.add(started.get())
+                        lost = sorted(pid for pid in workers if _ended(pid))
+                        if lost:
+                            raise ExecutorError(f"worker process {lost[0]} ended while jobs were running (killed "
+                                                f"by a signal: out of memory? see dmesg), and its job with it")
                 yield jobs[index], result
 
     def describe(self) -> str:
@@ -158,6 +192,8 @@ def run_writing(ex, fn: Callable, jobs: list, write: Callable, desc: str, unit: 
                 write(job, result)
                 done += 1
                 bar.update(1)
+    except ExecutorError as exc:
+        raise SystemExit(f"{desc}: {exc}; the {done} written are kept: rerun the same command to resume") from None
     except KeyboardInterrupt as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         print(f"\ninterrupted ({signal.Signals(signum).name}): {done} of {len(jobs)} jobs finished and kept; "

@@ -222,6 +222,32 @@ def test_takeover_none_drives_as_the_lpac_controller_and_the_script_resumes(tmp_
     assert other.returncode != 0 and "was made with other settings" in other.stderr
 
 
+def test_takeover_driver_is_freed_with_its_episode_without_the_cyclic_gc(tmp_path):
+    """A worker runs episode after episode: a driver in a reference cycle kept each one's world alive
+    until the cyclic GC ran (16 GB in one worker at 64 robots)."""
+    import gc
+    import weakref
+    from dual_coordinator.episode import Episode, EpisodeSetup
+    from robot_node.imitation import TakeoverDriver
+    from robot_node.lpac import LpacPolicy
+    from world_sim.config import load_config
+
+    cfg = load_config(TINY).replace(**{"robots.num_robots": 4, "fields.num_fields": 2})
+    LpacPolicy.new(cfg).save(tmp_path / "tiny.pt")
+    gc.collect()
+    gc.disable()
+    try:
+        for rule in ("none", "from_step_100"):
+            driver = TakeoverDriver(LpacPolicy.load(tmp_path / "tiny.pt", cfg), rule, 8.0)
+            Episode(EpisodeSetup.make(cfg, seed=3), driver).run(3)
+            last_step = weakref.ref(driver._latest.step.view)
+            gone = weakref.ref(driver)
+            del driver
+            assert gone() is None and last_step() is None, rule
+    finally:
+        gc.enable()
+
+
 def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
     from robot_node.lpac import LpacPolicy
     from scripts.train import Graphs
