@@ -103,12 +103,13 @@ def job_key(args, tables: dict, env: int, name: str, model_sha256: str) -> str:
 
 
 def summary_rows(res: dict, rules: list[str], steps: int) -> list[dict]:
-    """Per rule: against C-CVT, the clairvoyant and the policy alone, at the final step and on the way."""
+    """Per rule: against C-CVT, the clairvoyant and the policy alone, at the final step and on the way.  A last
+    row is the clairvoyant itself (the label driving every robot): the floor the rules are measured against."""
     def at(name, step):
         return np.array([r["costs"][min(step, len(r["costs"]) - 1)].max() for r in res[name]])
     final = {n: at(n, steps) for n in res}
     rows = []
-    for rule in rules:
+    for rule in rules + ["clairvoyant"]:
         rel = final[rule] / final["ccvt"]
         row = {"rule": rule, "over_ccvt": rel.mean(),
                "over_ccvt_ratio_of_means": final[rule].mean() / final["ccvt"].mean(),
@@ -128,16 +129,18 @@ def plot(res: dict, rules: list[str], out: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(9.5, 4.5))
     ccvt = np.stack([r["costs"].max(1) for r in res["ccvt"]])
     for rule in rules:
         cost = np.stack([r["costs"].max(1) for r in res[rule]])
         ax.plot((cost / ccvt).mean(0), label=rule)
+    floor = np.stack([r["costs"].max(1) for r in res["clairvoyant"]])
+    ax.plot((floor / ccvt).mean(0), "k--", lw=1, label="clairvoyant (every robot the label)")
     ax.axhline(1.0, color="k", lw=0.6)
     ax.set_xlabel("step")
     ax.set_ylabel("max cost / C-CVT's (mean over envs)")
     ax.set_title("LPAC with the label taking over part of the action")
-    ax.legend()
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))     # outside: the curves fill the axes
     fig.tight_layout()
     fig.savefig(out / "takeover.png", dpi=120)
     plt.close(fig)

@@ -208,8 +208,10 @@ def test_takeover_none_drives_as_the_lpac_controller_and_the_script_resumes(tmp_
     table = (tmp_path / "t" / "table.csv").read_text().splitlines()
     head, none = table[0].split(","), dict(zip(table[0].split(","), table[1].split(",")))
     assert head[0] == "rule" and [r.split(",")[0] for r in table[1:]] == \
-        ["none", "within_pixel", "expert_speed", "before_step_100", "from_step_100"]
+        ["none", "within_pixel", "expert_speed", "before_step_100", "from_step_100", "clairvoyant"]
     assert none["over_none_ratio_of_means"] == "1.000" and float(none["gap_closed_pct"]) == 0.0
+    floor = dict(zip(head, table[-1].split(",")))
+    assert float(floor["over_clairvoyant"]) == 1.0 and float(floor["gap_closed_pct"]) == 100.0
     # 6 steps are all before step 100: the label drives the whole episode in one, none of it in the other
     cost = lambda env, name: np.load(tmp_path / "t" / "results" / f"env{env:04d}_{name}.npz")["costs"]  # noqa: E731
     for env in (0, 1):
