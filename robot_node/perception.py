@@ -40,6 +40,11 @@ def map_channel_index(cfg: Config) -> list[int]:
     return [0, 1] + list(range(PAPER_CHANNELS, num_channels(cfg)))
 
 
+def cnn_pixel_m(cfg: Config) -> float:
+    """The side of one CNN input pixel of the local map, in metres (8 m with the paper's defaults)."""
+    return cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * cfg.world.resolution_m_per_px
+
+
 def area_downsample(image: np.ndarray, out_px: int) -> np.ndarray:
     """Mean over square blocks: exact area averaging when the size divides evenly.
 

@@ -116,15 +116,16 @@ def run_env(job) -> list:
     from robot_node.lpac import LpacPolicy
     from robot_node.controllers import decentralized_goals
     from robot_node.model_files import resolve_model
+    from robot_node.perception import cnn_pixel_m
     cfg = make_env_config(args)
     policy = LpacPolicy.load(resolve_model(args.model), cfg)
     m_per_px = cfg.world.resolution_m_per_px
     half_crop_m = cfg.sensing.local_map_px / 2 * m_per_px
-    cnn_pixel_m = cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * m_per_px
+    pixel_m = cnn_pixel_m(cfg)
     rows = []
 
     def observe(s: LabelledStep):
-        rows.append(step_row(env, s, half_crop_m, cnn_pixel_m, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px,
+        rows.append(step_row(env, s, half_crop_m, pixel_m, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px,
                              decentralized_goals(s.view, cfg)))
 
     driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env), observe,

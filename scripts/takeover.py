@@ -82,14 +82,14 @@ def run_job(job) -> dict:
     from dual_coordinator.episode import Episode, EpisodeSetup
     from robot_node.imitation import TakeoverDriver
     from robot_node.lpac import LpacPolicy
+    from robot_node.perception import cnn_pixel_m
     from robot_node.registry import make_controller
     cfg = job_config(args, tables, None)
     setup = EpisodeSetup.make(cfg, seed=args.seed + env)
     if name in BASELINES:
         controller = make_controller(name, cfg)
     else:
-        pixel_m = cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * cfg.world.resolution_m_per_px
-        controller = TakeoverDriver(LpacPolicy.load(local_copy(model), cfg), name, pixel_m)
+        controller = TakeoverDriver(LpacPolicy.load(local_copy(model), cfg), name, cnn_pixel_m(cfg))
     t = time.perf_counter()
     records = Episode(setup, controller).run()
     return dict(costs=np.stack([r.costs for r in records]), lam=np.stack([r.lam for r in records]),
