@@ -1,7 +1,7 @@
 """Imitation dataset for LPAC: single-field environments driven by an expert or a learned policy.
 
 Every sampled state stores, for each robot, what that robot perceives (the 4-channel input, 6 with
-sensing.fine_map_px > 0), the communication graph and the clairvoyant CVT action (the label).  With
+sensing.fine_map_px > 0), the communication graph, the clairvoyant CVT action (the label) and its goal.  With
 --policy CKPT the robots are driven by that LPAC checkpoint instead (DAgger: its states, the expert's
 labels), mixed with the expert by --expert-prob; a 4-channel CKPT under a fine_map_px config drives
 as itself (widened with zero weights on the new channels, robot_node/lpac.widen_to).  With
@@ -115,14 +115,15 @@ def generate_env(job) -> dict:
     def record(s: LabelledStep):
         if s.step in keep:
             samples.append((s.step, s.inputs.astype(np.float16), s.view.adjacency.astype(np.uint8),
-                            s.expert_velocity.astype(np.float32), s.view.positions_m.astype(np.float32)))
+                            s.expert_velocity.astype(np.float32), s.view.positions_m.astype(np.float32),
+                            s.expert_goals_m.astype(np.float32)))
 
     driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env), record,
                                   wants_inputs=keep.__contains__)
     Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
-    steps, inputs, adj, actions, pos = zip(*samples)
+    steps, inputs, adj, actions, pos, goals = zip(*samples)
     return dict(step=np.array(steps), inputs=np.stack(inputs), adjacency=np.stack(adj),
-                actions=np.stack(actions), positions=np.stack(pos), env_seed=args.seed + env)
+                actions=np.stack(actions), positions=np.stack(pos), goals=np.stack(goals), env_seed=args.seed + env)
 
 
 def shard_key(args: Args, tables: dict, env: int, policy_sha256: str) -> str:

@@ -20,6 +20,10 @@ is widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
         --data data/lpac/multiscale --out runs/train_multiscale
 --widened-lr-scale K gives the widened channels' first-layer weights K times the learning rate (from
 zero, at the shipped rate they barely moved in 90 min: docs/lpac_diagnosis.md, section 9).
+The loss can be aimed where LPAC's gap lies (docs/lpac_diagnosis.md, section 10): --far-weight W
+counts each robot whose label goal lies beyond one CNN pixel W times (the shards must hold the goals),
+--direction-weight D adds D x (1 - cos) between the action and the label.  Both default to the
+paper's plain MSE; the validation loss is the same objective, and its plain MSE is printed beside it.
 """
 from __future__ import annotations
 
@@ -35,7 +39,7 @@ import numpy as np
 import torch
 
 from robot_node.lpac import LpacPolicy
-from robot_node.perception import dihedral, num_channels
+from robot_node.perception import cnn_pixel_m, dihedral, num_channels
 from world_sim.atomic_file import write_file_atomic
 from world_sim.config import load_config
 
@@ -68,6 +72,8 @@ class Args:
     checkpoint_minutes: float = 10.0    # mid-epoch saves of OUT/last.pt (0: after every batch)
     widened_lr_scale: float = 1.0       # learning rate x this for the first-layer weights of the channels that
                                         # --init was widened with (zero at the start: they learn slowly)
+    far_weight: float = 1.0             # weight of robots whose label goal is beyond one CNN pixel (1: paper)
+    direction_weight: float = 0.0       # + this x (1 - cos(action, label)) per robot whose label moves (0: paper)
 
 
 def parse_args() -> Args:
@@ -86,6 +92,9 @@ def parse_args() -> Args:
     a.cosine = prof["cosine"] if a.cosine < 0 else a.cosine
     if not a.widened_lr_scale > 0:
         raise SystemExit(f"--widened-lr-scale must be > 0, got {a.widened_lr_scale}")
+    if not a.far_weight > 0 or not a.direction_weight >= 0:
+        raise SystemExit(f"--far-weight must be > 0 and --direction-weight >= 0, got {a.far_weight} and "
+                         f"{a.direction_weight}")
     return a
 
 
@@ -118,12 +127,34 @@ def scaled_new_inputs(policy: LpacPolicy, scale: float) -> ScaledNewInputs | Non
     return ScaledNewInputs(policy.net.perception.convs[0].weight, int(first), scale)
 
 
+def imitation_loss(pred: torch.Tensor, label: torch.Tensor, far: torch.Tensor | None = None,
+                   far_weight: float = 1.0, direction_weight: float = 0.0) -> torch.Tensor:
+    """The imitation objective on normalised actions (..., N, 2): the paper's MSE, with the robots of
+    ``far`` (label goal beyond one CNN pixel) weighted ``far_weight`` and ``direction_weight`` x
+    (1 - cos) added for each robot whose label moves.  With the defaults it is the MSE itself."""
+    if far_weight == 1.0 and not direction_weight:
+        return ((pred - label) ** 2).mean()           # as the earlier stages trained, to the last bit
+    per_robot = ((pred - label) ** 2).mean(-1)
+    if direction_weight:
+        moving = label.norm(dim=-1) > 1e-6
+        cos = (pred * label).sum(-1) / (pred.norm(dim=-1).clamp_min(1e-3) * label.norm(dim=-1).clamp_min(1e-6))
+        per_robot = per_robot + direction_weight * (1.0 - cos) * moving
+    if far_weight == 1.0:
+        return per_robot.mean()
+    if far is None:
+        raise ValueError("far_weight != 1 needs the far mask (shards with the label goals)")
+    w = 1.0 + (far_weight - 1.0) * far.to(per_robot.dtype)
+    return (w * per_robot).sum() / w.sum()
+
+
 class Graphs:
     """Every sampled state of the shards, grouped by swarm size: a batch stacks graphs of one size.
 
-    Graph g is row ``local[g]`` of group ``group[g]``; ``env[g]`` is its environment's seed."""
+    Graph g is row ``local[g]`` of group ``group[g]``; ``env[g]`` is its environment's seed.  With
+    ``pixel_m``, ``far`` marks the robots whose label goal lies beyond that distance (shards with goals)."""
 
-    def __init__(self, shards: list[Path], channels: int | None = None, heads: list[dict] | None = None):
+    def __init__(self, shards: list[Path], channels: int | None = None, heads: list[dict] | None = None,
+                 pixel_m: float | None = None):
         # Two passes: the array headers (``shard_shapes``, or ``heads`` read already), then each shard
         # copied into its place.  Concatenating lists instead held every input twice.
         heads = heads if heads is not None else [shard_shapes(f) for f in shards]
@@ -141,6 +172,8 @@ class Graphs:
             g = {"inputs": np.empty((total, n, keep) + mine[0][1]["inputs"][3:], np.float16),
                  "adjacency": np.empty((total, n, n), np.uint8),
                  "actions": np.empty((total, n, 2), np.float32), "env": np.empty(total, np.int64)}
+            if pixel_m is not None:
+                g["far"] = np.empty((total, n), bool)
             at = 0
             for f, h in mine:
                 count = h["inputs"][0]
@@ -149,6 +182,8 @@ class Graphs:
                     g["adjacency"][at:at + count] = d["adjacency"]
                     g["actions"][at:at + count] = d["actions"]
                     g["env"][at:at + count] = int(d["env_seed"])
+                    if pixel_m is not None:
+                        g["far"][at:at + count] = far_goals(f, d, pixel_m)
                 at += count
             self.groups.append(g)
         self.group = np.concatenate([np.full(len(g["env"]), i) for i, g in enumerate(self.groups)])
@@ -177,6 +212,18 @@ class Graphs:
         if rng is not None and len(self.groups) > 1:
             out = [out[i] for i in rng.permutation(len(out))]
         return out
+
+
+def far_goals(path: Path, shard, pixel_m: float) -> np.ndarray:
+    """(states, robots): the label goal lies beyond ``pixel_m`` of the robot (a shard's goals and positions)."""
+    if "goals" not in shard.files:
+        raise SystemExit(f"{path}: this shard has no label goals (made before they were recorded): regenerate it "
+                         f"with scripts/generate_dataset.py, or train without --far-weight")
+    goals, pos = shard["goals"], shard["positions"]
+    if goals.shape != pos.shape or goals.shape != shard["actions"].shape or not np.isfinite(goals).all():
+        raise SystemExit(f"{path}: goals {goals.shape} must be finite and shaped as positions {pos.shape} and "
+                         f"actions {shard['actions'].shape}")
+    return np.linalg.norm(goals.astype(np.float64) - pos, axis=-1) > pixel_m
 
 
 SHARD_DTYPES = {"inputs": np.float16, "adjacency": np.uint8, "actions": np.float32}   # generate_dataset.py
@@ -235,7 +282,9 @@ def main():
     cfg = load_config(args.config)
     shards = shard_files(args.data)
     heads = [shard_shapes(f) for f in shards]
-    data = Graphs(shards, input_channels(heads, cfg), heads)   # only the channels the network takes
+    aimed = args.far_weight != 1.0
+    # only the channels the network takes; with --far-weight, which robots' goals lie beyond one pixel
+    data = Graphs(shards, input_channels(heads, cfg), heads, cnn_pixel_m(cfg) if aimed else None)
     envs = np.unique(data.env)
     rng = np.random.default_rng(args.seed)
     val_envs = rng.choice(envs, max(1, int(round(len(envs) * args.val_fraction))), replace=False)
@@ -268,23 +317,30 @@ def main():
         x = torch.from_numpy(data.get("inputs", idx).astype(np.float32)).to(args.device)
         y = torch.from_numpy(data.get("actions", idx)).to(args.device)
         a = torch.from_numpy(data.get("adjacency", idx).astype(bool)).to(args.device)
+        far = torch.from_numpy(data.get("far", idx)).to(args.device) if aimed else None   # dihedral-invariant
         if k:
             x, y = dihedral(x, y, k)
-        return x, a, (y - net.action_mean) / net.action_std
+        return x, a, (y - net.action_mean) / net.action_std, far
 
-    def loss_of(x, a, y):
+    def predict(x, a):
         with torch.autocast(device_type=args.device.split(":")[0], dtype=torch.bfloat16, enabled=bool(args.bf16)):
-            pred = net(x, a)
-        return ((pred.float() - y) ** 2).mean()
+            return net(x, a).float()
+
+    def loss_of(x, a, y, far):
+        return imitation_loss(predict(x, a), y, far, args.far_weight, args.direction_weight)
 
     @torch.no_grad()
     def validate():
+        """The objective and its plain MSE on the validation graphs."""
         net.eval()
-        total = 0.0
+        total = mse = 0.0
         for idx in data.batches(val_idx, 16, None):
-            total += loss_of(*batch(idx)).item() * len(idx)
+            x, a, y, far = batch(idx)
+            pred = predict(x, a)
+            total += imitation_loss(pred, y, far, args.far_weight, args.direction_weight).item() * len(idx)
+            mse += imitation_loss(pred, y).item() * len(idx)
         net.train()
-        return total / len(val_idx)
+        return total / len(val_idx), mse / len(val_idx)
 
     def save_state():
         run.elapsed_s = time.time() - t0
@@ -318,8 +374,8 @@ def main():
                 for group in opt.param_groups:
                     group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * min(done, 1.0)))
             idx = np.sort(batches[b])
-            x, a, y = batch(idx, int(rng.integers(8)) if args.augment else 0)
-            loss = loss_of(x, a, y)
+            x, a, y, far = batch(idx, int(rng.integers(8)) if args.augment else 0)
+            loss = loss_of(x, a, y, far)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if new_inputs:
@@ -343,14 +399,16 @@ def main():
                           f"state saved to {last}; rerun the same command to resume")
                     raise SystemExit(128 + stop.signal)
         run.epoch_s += time.time() - t_part
-        val_loss = validate()
+        val_loss, val_mse = validate()
         rate = run.robots_seen / max(run.epoch_s, 1e-9)
         writer.writerow([epoch, run.train_loss, val_loss, round(time.time() - t0, 1), round(rate, 1)])
         log.flush()
-        print(f"epoch={epoch} train_loss={run.train_loss:.5f} val_loss={val_loss:.5f} robot_samples_per_s={rate:.0f}")
+        print(f"epoch={epoch} train_loss={run.train_loss:.5f} val_loss={val_loss:.5f} val_mse={val_mse:.5f} "
+              f"robot_samples_per_s={rate:.0f}")
         if val_loss < run.best_val:
             run.best_val = val_loss
-            LpacPolicy(net.cpu(), cfg).save(out / "best.pt", meta | {"epoch": epoch, "val_loss": val_loss})
+            LpacPolicy(net.cpu(), cfg).save(out / "best.pt", meta | {"epoch": epoch, "val_loss": val_loss,
+                                                                      "val_mse": val_mse})
             net.to(args.device)
         run.end_epoch(finished=out_of_time)
         save_state()

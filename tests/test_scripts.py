@@ -275,6 +275,15 @@ def test_training_mixes_swarm_sizes_one_size_per_batch(tmp_path):
     assert "epochs_done=1" in last[-1]
     policy = LpacPolicy.load(run_dir / "best.pt", load_config(TINY))
     assert policy.meta["swarm_sizes"] == [4, 6]
+    # the aimed loss: shards carry the label goals, so the far mask is known; validation reports its MSE too
+    with np.load(Path(folders[0]) / "shard_00000.npz") as shard:
+        assert shard["goals"].shape == shard["positions"].shape == shard["actions"].shape
+    aimed = run("scripts/train.py", "--config", str(TINY), "--data", ",".join(folders), "--out", str(tmp_path / "aim"),
+                "--max-minutes", "0", "--epochs", "1", "--val-fraction", "0.25", "--threads", "1",
+                "--batch-graphs", "3", "--far-weight", "3", "--direction-weight", "0.5")
+    assert "epochs_done=1" in aimed[-1] and any("val_mse=" in line for line in aimed)
+    meta = LpacPolicy.load(tmp_path / "aim" / "best.pt", load_config(TINY)).meta
+    assert meta["args"]["far_weight"] == 3.0 and meta["val_mse"] > 0
 
 
 def _shard(path, states, robots, channels, seed, inputs_dtype=np.float16):
@@ -311,6 +320,51 @@ def test_training_loader_keeps_the_shards_values_and_only_the_channels_asked_for
     _shard(bad, 2, 4, 6, 104, inputs_dtype=np.float32)
     with pytest.raises(SystemExit, match="inputs is float32"):
         Graphs([bad])
+
+
+def test_imitation_loss_is_the_mse_by_default_and_aims_at_far_goals_and_direction():
+    import torch
+    from scripts.train import imitation_loss
+
+    torch.manual_seed(0)
+    pred, label = torch.randn(3, 5, 2), torch.randn(3, 5, 2)
+    torch.testing.assert_close(imitation_loss(pred, label), ((pred - label) ** 2).mean(), rtol=0, atol=0)
+    # far robots count far_weight times
+    p, y = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]]), torch.zeros(1, 2, 2)      # errors 0.5 and 0 per robot
+    far = torch.tensor([[True, False]])
+    torch.testing.assert_close(imitation_loss(p, y, far, far_weight=3.0), torch.tensor(3 * 0.5 / 4))
+    torch.testing.assert_close(imitation_loss(p, y, ~far, far_weight=3.0), torch.tensor(0.5 / 4))
+    with pytest.raises(ValueError, match="far mask"):
+        imitation_loss(p, y, None, far_weight=3.0)
+    # the direction term: 0 for a parallel action of any length, 2 x weight for the opposite one,
+    # nothing where the label does not move
+    y = torch.tensor([[[2.0, 0.0], [0.0, 0.0]]])
+    longer, opposite = torch.tensor([[[3.0, 0.0], [0.0, 0.0]]]), torch.tensor([[[-2.0, 0.0], [0.0, 0.0]]])
+    torch.testing.assert_close(imitation_loss(longer, y, direction_weight=0.7), imitation_loss(longer, y))
+    torch.testing.assert_close(imitation_loss(opposite, y, direction_weight=0.7),
+                               imitation_loss(opposite, y) + torch.tensor(0.7 * 2 / 2))
+    still = torch.tensor([[[0.0, 0.0], [1.0, 1.0]]])
+    torch.testing.assert_close(imitation_loss(still, torch.zeros(1, 2, 2), direction_weight=0.7),
+                               imitation_loss(still, torch.zeros(1, 2, 2)))
+
+
+def test_training_loader_marks_far_goals_and_refuses_shards_without_goals(tmp_path):
+    from scripts.train import Graphs
+
+    _shard(tmp_path / "shard_00000.npz", 2, 3, 4, 7)
+    with pytest.raises(SystemExit, match="no label goals"):
+        Graphs([tmp_path / "shard_00000.npz"], pixel_m=8.0)
+    with np.load(tmp_path / "shard_00000.npz") as d:
+        fields = dict(d)
+    fields["positions"] = np.full((2, 3, 2), 100.0, np.float32)
+    fields["goals"] = fields["positions"] + np.array([[[8.5, 0.0], [0.0, 7.9], [-6.0, -6.0]]], np.float32)
+    np.savez(tmp_path / "shard_00001.npz", **fields)
+    graphs = Graphs([tmp_path / "shard_00001.npz"], pixel_m=8.0)
+    assert graphs.groups[0]["far"].tolist() == [[True, False, True]] * 2      # 8.5 and 8.49 m beyond 8 m
+    fields["goals"][0, 0, 0] = np.nan
+    np.savez(tmp_path / "shard_00002.npz", **fields)
+    with pytest.raises(SystemExit, match="must be finite"):
+        Graphs([tmp_path / "shard_00002.npz"], pixel_m=8.0)
 
 
 def test_widened_lr_scale_multiplies_the_step_of_the_new_input_weights_only():
