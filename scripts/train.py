@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import csv
 import signal
+import sys
 import time
 import zipfile
 from dataclasses import asdict, dataclass
@@ -92,10 +93,22 @@ def parse_args() -> Args:
     a.cosine = prof["cosine"] if a.cosine < 0 else a.cosine
     if not a.widened_lr_scale > 0:
         raise SystemExit(f"--widened-lr-scale must be > 0, got {a.widened_lr_scale}")
+    if a.bf16 and a.device == "cpu" and cpu_has_bf16() is False:
+        print("warning: --bf16 1 on a CPU without AVX512-BF16 or AMX-BF16: bf16 is emulated, about 9x slower than "
+              "fp32 here (AMD EPYC: 10-11 s against 1.1-1.3 s a batch); drop --bf16", file=sys.stderr)
     if not a.far_weight > 0 or not a.direction_weight >= 0:
         raise SystemExit(f"--far-weight must be > 0 and --direction-weight >= 0, got {a.far_weight} and "
                          f"{a.direction_weight}")
     return a
+
+
+def cpu_has_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool | None:
+    """Whether the CPU computes bf16 natively (the AVX512-BF16 or AMX-BF16 flag); None where unknown."""
+    try:
+        flags = next((line.split(":", 1)[1].split() for line in open(cpuinfo) if line.startswith("flags")), None)
+    except OSError:
+        return None
+    return None if flags is None else bool({"avx512_bf16", "amx_bf16"} & set(flags))
 
 
 class ScaledNewInputs:

@@ -348,6 +348,18 @@ def test_imitation_loss_is_the_mse_by_default_and_aims_at_far_goals_and_directio
                                imitation_loss(still, torch.zeros(1, 2, 2)))
 
 
+def test_bf16_check_reads_the_cpu_flags(tmp_path):
+    from scripts.train import cpu_has_bf16
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 avx512f\n")
+    assert cpu_has_bf16(str(info)) is False
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx512f avx512_bf16\n")
+    assert cpu_has_bf16(str(info)) is True
+    info.write_text("processor\t: 0\n")
+    assert cpu_has_bf16(str(info)) is None and cpu_has_bf16(str(tmp_path / "none")) is None
+
+
 def test_training_loader_marks_far_goals_and_refuses_shards_without_goals(tmp_path):
     from scripts.train import Graphs
 
