@@ -14,7 +14,7 @@ import numpy as np
 
 from world_sim.world import SwarmView, goal_velocity
 from .controllers import clairvoyant_goals
-from .perception import swarm_inputs
+from .perception import goal_within_pixel, swarm_inputs
 
 
 @dataclass
@@ -82,7 +82,7 @@ def takeover_velocity(rule: str, expert_v: np.ndarray, policy_v: np.ndarray, goa
     if rule == "none":
         return policy_v
     if rule in ("within_pixel", "beyond_pixel"):
-        near = np.linalg.norm(goal_offset_m, axis=1) < pixel_m
+        near = goal_within_pixel(goal_offset_m, pixel_m)
         take = near if rule == "within_pixel" else ~near
         return np.where(take[:, None], expert_v, policy_v)
     se, sp = np.linalg.norm(expert_v, axis=1), np.linalg.norm(policy_v, axis=1)

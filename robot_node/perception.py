@@ -45,6 +45,12 @@ def cnn_pixel_m(cfg: Config) -> float:
     return cfg.sensing.local_map_px / cfg.sensing.cnn_map_px * cfg.world.resolution_m_per_px
 
 
+def goal_within_pixel(goal_offset_m: np.ndarray, pixel_m: float) -> np.ndarray:
+    """(..., N): the robot's goal lies closer than ``pixel_m`` (one CNN pixel): the split that issue 19's
+    diagnosis (imitation_fit.py, takeover.py) and train.py's --far-weight share."""
+    return np.linalg.norm(goal_offset_m, axis=-1) < pixel_m
+
+
 def area_downsample(image: np.ndarray, out_px: int) -> np.ndarray:
     """Mean over square blocks: exact area averaging when the size divides evenly.
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
-from robot_node.perception import neighbour_pixels  # noqa: E402
+from robot_node.perception import goal_within_pixel, neighbour_pixels  # noqa: E402
 from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
@@ -86,7 +86,7 @@ def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float, 
         values = values[np.isfinite(values)]
         return float(values.mean()) if values.size else float("nan")
 
-    near = dist < cnn_pixel_m
+    near = goal_within_pixel(offset, cnn_pixel_m)
     degree = s.view.adjacency.sum(axis=1)
     return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), mean_of(cos), np.linalg.norm(p - e, axis=1).mean(),
             dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(near),

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from robot_node.lpac import LpacPolicy
-from robot_node.perception import cnn_pixel_m, dihedral, num_channels
+from robot_node.perception import cnn_pixel_m, dihedral, goal_within_pixel, num_channels
 from world_sim.atomic_file import write_file_atomic
 from world_sim.config import load_config
 
@@ -236,7 +236,7 @@ def far_goals(path: Path, shard, pixel_m: float) -> np.ndarray:
     if goals.shape != pos.shape or goals.shape != shard["actions"].shape or not np.isfinite(goals).all():
         raise SystemExit(f"{path}: goals {goals.shape} must be finite and shaped as positions {pos.shape} and "
                          f"actions {shard['actions'].shape}")
-    return np.linalg.norm(goals.astype(np.float64) - pos, axis=-1) > pixel_m
+    return ~goal_within_pixel(goals.astype(np.float64) - pos, pixel_m)
 
 
 SHARD_DTYPES = {"inputs": np.float16, "adjacency": np.uint8, "actions": np.float32}   # generate_dataset.py
@@ -339,8 +339,8 @@ def main():
         with torch.autocast(device_type=args.device.split(":")[0], dtype=torch.bfloat16, enabled=bool(args.bf16)):
             return net(x, a).float()
 
-    def loss_of(x, a, y, far):
-        return imitation_loss(predict(x, a), y, far, args.far_weight, args.direction_weight)
+    def objective(pred, y, far):
+        return imitation_loss(pred, y, far, args.far_weight, args.direction_weight)
 
     @torch.no_grad()
     def validate():
@@ -350,7 +350,7 @@ def main():
         for idx in data.batches(val_idx, 16, None):
             x, a, y, far = batch(idx)
             pred = predict(x, a)
-            total += imitation_loss(pred, y, far, args.far_weight, args.direction_weight).item() * len(idx)
+            total += objective(pred, y, far).item() * len(idx)
             mse += imitation_loss(pred, y).item() * len(idx)
         net.train()
         return total / len(val_idx), mse / len(val_idx)
@@ -388,7 +388,7 @@ def main():
                     group["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * min(done, 1.0)))
             idx = np.sort(batches[b])
             x, a, y, far = batch(idx, int(rng.integers(8)) if args.augment else 0)
-            loss = loss_of(x, a, y, far)
+            loss = objective(predict(x, a), y, far)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if new_inputs:
