@@ -35,6 +35,7 @@ from enum import Enum
 import numpy as np
 
 from world_sim import bus_validation as bv
+from world_sim import wire
 from world_sim.config import Config
 from world_sim.effects import LogLine
 from world_sim.sensing import Observation, ObservationMaps
@@ -387,6 +388,12 @@ class RobotCore:
         if self.policy is None:
             self._reject(src, bv.Rejection("no_gnn", "a GNN packet for a dcvt robot"))
             return self._done()
+        if isinstance(msg, bytes):          # runtime.packet_path lean: the packet as CDR
+            try:
+                msg = wire.decode_gnn_packet(msg)
+            except wire.MalformedPacket as exc:
+                self._reject(src, bv.Rejection("malformed_cdr", str(exc)))
+                return self._done()
         pk = self._checked(src, bv.check_gnn_packet(msg, self.rules, peer, self.mode, self.widths,
                                                     self.cfg.model.gnn_hops, self.delayed_width))
         if pk is None or not self._window(src, pk.step, "packet", self._base(), bv.FUTURE_STEPS):

@@ -30,6 +30,7 @@ from coverage_interfaces.msg import (Beacon, DualWeights, FieldObservation, GnnP
                                      WorldInfo)
 from world_sim import ros_common as rc
 from world_sim.lockstep import stamp_of_step
+from world_sim.wire import encode_gnn_packet
 
 from . import core as rcore
 
@@ -51,7 +52,8 @@ class RobotNode(Node):
         if opts["robot_id"] != robot:
             raise ValueError(f"robot_id parameter {opts['robot_id']} differs from the one read for the "
                              f"namespace ({robot})")
-        self.cfg, self.id = cfg, robot
+        self.cfg, self.id, self.ns = cfg, robot, rc.ns(robot)
+        self.lean = cfg.runtime.packet_path == "lean"
         policy = None
         if opts["controller"] == "lpac":
             import torch
@@ -138,9 +140,10 @@ class RobotNode(Node):
                         Beacon, self.core.grid.topic(cell), self._feed(self.core.on_beacon), self.beacon_reader_qos)
             elif isinstance(fx, rcore.PublishCommand):
                 self._publish_command(fx.step, fx.velocity)
-            elif isinstance(fx, rcore.Subscribe):
+            elif isinstance(fx, rcore.Subscribe):      # lean: the callback gets the CDR bytes (core decodes)
                 self.peer_subs[fx.peer] = self.create_subscription(
-                    GnnPacket, rc.robot_topic(fx.peer, "gnn"), self._on_packet(fx.peer), self.gnn_reader_qos)
+                    GnnPacket, rc.robot_topic(fx.peer, "gnn"), self._on_packet(fx.peer), self.gnn_reader_qos,
+                    raw=self.lean)
             elif isinstance(fx, rcore.Unsubscribe):
                 self.destroy_subscription(self.peer_subs.pop(fx.peer))
             elif isinstance(fx, rcore.AnnounceReady):
@@ -169,6 +172,14 @@ class RobotNode(Node):
         header.frame_id = frame
 
     def _publish_packet(self, pkt) -> None:
+        if self.lean:       # the same GnnPacket on the wire, serialised without the message classes
+            sec, nanosec = stamp_of_step(pkt.step, self.cfg.dynamics.dt_s)
+            self.pub_gnn.publish(encode_gnn_packet(
+                stamp_sec=sec, stamp_nanosec=nanosec, frame_id="world", run_id=self.core.run_id,
+                sender=self.ns, step=pkt.step, mode=pkt.mode, layer=pkt.layer, hop=pkt.hop,
+                sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]), sender_y_m=float(pkt.position[1]),
+                features=pkt.features))
+            return
         m = GnnPacket(run_id=self.core.run_id, sender=rc.ns(self.id), step=pkt.step, mode=pkt.mode, layer=pkt.layer,
                       hop=pkt.hop, sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]),
                       sender_y_m=float(pkt.position[1]))

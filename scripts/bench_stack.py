@@ -18,6 +18,9 @@ the same config: the cost of a step does not depend on the weights) and reports:
 --beacons cells,all runs each N with the partitioned beacons and with the old all-to-all topic in the
 same call (--discovery simple,server and --node-services on,off likewise); --world-scale scales the
 world side with sqrt(N / 32) (the density of 32 robots).
+--packet-path typed,lean runs each N with the old typed GNN packets (and one spin_once per callback) and
+the lean path (raw CDR packets, the executor's own spin loop; the default), alternated --repeats times,
+and ends with the medians of each and lean / typed (rate_ratio_<N>, cpu_ratio_<N>).
 Writes OUT/bench.md and OUT/bench.json; the last line is key=value.
 
     python scripts/bench_stack.py --robots 32,64,128 --beacons cells,all --world-scale --steps 30
@@ -69,14 +72,14 @@ def _per_step(io: list, *keys) -> float:
 
 def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "",
               beacons: str | None = None, config: str | None = None, node_services: str = "on",
-              discovery: str | None = None) -> dict:
+              discovery: str | None = None, packet_path: str | None = None) -> dict:
     discovery = discovery or args.discovery.split(",")[0]
     out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
     spec = LaunchSpec(n, args.steps, args.controller, "fair", str(out), overwrite=True, config=config or args.config,
                       model=model if args.controller == "lpac" else None, spawn=args.spawn, no_progress=True,
                       gnn=args.gnn, viz_rate_hz=viz_rate_hz, beacons=beacons, discovery=discovery,
-                      node_services=None if node_services == "on" else node_services)
+                      node_services=None if node_services == "on" else node_services, packet_path=packet_path)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
     r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
@@ -93,6 +96,7 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            "round_p99_ms": float(np.percentile(rounds, 99) * 1e3) if len(rounds) else None,
            "beacon_median_ms": float(np.median(beacon_s) * 1e3), "beacons": beacons or "config",
            "node_services": node_services, "label": tag[1:] or (beacons or "config"),
+           "packet_path": packet_path or "config",
            "beacons_in_per_step": _per_step(io, "beacons_in"),
            "msgs_in_per_step": _per_step(io, "beacons_in", "packets_in", "world_in"),
            "msgs_out_per_step": _per_step(io, "beacons_out", "packets_out") + 1.0,     # + the command
@@ -167,11 +171,16 @@ def main():
                     "(cells: partitioned, the default; all: the one all-to-all topic), e.g. cells,all")
     ap.add_argument("--node-services", default="on", help="comma-separated: on (the nodes' parameter and "
                     "type-description services and /rosout) and/or off, e.g. on,off: each N with both, in one call")
+    ap.add_argument("--packet-path", default="lean", help="comma-separated: lean (raw CDR GNN packets, nodes "
+                    "spinning in the executor's loop; the default) and/or typed (the generated messages, one "
+                    "spin_once per callback), e.g. typed,lean: alternated --repeats times per N in one call, with "
+                    "the medians' ratio on the last line")
     ap.add_argument("--world-scale", action="store_true", help="world side x sqrt(N / 32): the density of 32 "
                     "robots on the config's world at every N")
     ap.add_argument("--compare-viz", action="store_true", help="each N with the /viz topics off and on")
     ap.add_argument("--viz-rate-hz", type=float, default=1.0, help="--compare-viz: the rate when on")
-    ap.add_argument("--repeats", type=int, default=2, help="--compare-viz: off/on pairs per N")
+    ap.add_argument("--repeats", type=int, default=2, help="--compare-viz: off/on pairs per N; "
+                    "--packet-path typed,lean: typed/lean pairs per N")
     args = ap.parse_args()
     if args.compare_viz and (args.repeats < 1 or not args.viz_rate_hz > 0):
         raise SystemExit("bench_stack: --repeats must be >= 1 and --viz-rate-hz > 0")
@@ -182,6 +191,12 @@ def main():
     services = [m.strip() for m in args.node_services.split(",") if m.strip()]
     if not services or set(services) - {"on", "off"}:
         raise SystemExit(f"bench_stack: --node-services takes on and/or off, got {args.node_services!r}")
+    paths = [m.strip() for m in args.packet_path.split(",") if m.strip()]
+    if not paths or set(paths) - {"lean", "typed"} or len(set(paths)) != len(paths):
+        raise SystemExit(f"bench_stack: --packet-path takes lean and/or typed, got {args.packet_path!r}")
+    if len(paths) > 1 and args.repeats < 1:
+        raise SystemExit("bench_stack: --repeats must be >= 1")
+    repeats = args.repeats if len(paths) > 1 else 1
     discoveries = [m.strip() for m in args.discovery.split(",") if m.strip()]
     if not discoveries or set(discoveries) - {"simple", "server"}:
         raise SystemExit(f"bench_stack: --discovery takes simple and/or server, got {args.discovery!r}")
@@ -213,11 +228,15 @@ def main():
         for mode in modes:
             for svc in services:
                 for disc in discoveries:
-                    tag = f"_{mode}" + ("" if services == ["on"] else f"_services_{svc}") + \
-                        ("" if len(discoveries) == 1 else f"_{disc}")
-                    rows.append(bench_one(n, args, model, tag=tag, beacons=mode, config=sized.get(n), node_services=svc,
-                                          discovery=disc))
-                    rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+                    for rep in range(repeats):
+                        for path in paths:          # alternated, so a drift of the machine's speed hits both
+                            tag = f"_{mode}" + ("" if services == ["on"] else f"_services_{svc}") + \
+                                ("" if len(discoveries) == 1 else f"_{disc}") + \
+                                ("" if len(paths) == 1 else f"_{path}") + ("" if repeats == 1 else f"_r{rep}")
+                            rows.append(bench_one(n, args, model, tag=tag, beacons=mode, config=sized.get(n),
+                                                  node_services=svc, discovery=disc, packet_path=path))
+                            rows[-1]["model"] = "shipped" if model == str(DEFAULT_MODEL) else "random weights"
+                            rows[-1]["repeat"] = rep
     if args.compare_viz:
         (out / "bench_viz.json").write_text(json.dumps(rows, indent=2))
         print("| robots | steps/s viz off (runs) | steps/s viz on (runs) | on / off |\n|---|---|---|---|")
@@ -246,13 +265,42 @@ def main():
                      f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | "
                      f"{r['cpu_busy']:.0%} | "
                      f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} |")
+    if len(paths) > 1:
+        lines += ["", path_comparison(rows, sizes)[0]]
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if len(paths) > 1:
+        print(f"gnn={args.gnn} repeats={repeats} " + path_comparison(rows, sizes)[1])
+        return
     print(f"gnn={args.gnn} " + " ".join(
         f"steps_per_s_{r['robots']}_{r['label']}={r['steps_per_s']:.2f} "
         f"discovery_s_{r['robots']}_{r['label']}={r['discovery_s']:.1f} "
         f"robot_cpu_ms_{r['robots']}_{r['label']}={r['robot_cpu_ms_per_step']:.1f} "
         f"beacons_in_{r['robots']}_{r['label']}={r['beacons_in_per_step']:.1f}" for r in rows))
+
+
+def path_comparison(rows: list[dict], sizes: list[int]) -> tuple[str, str]:
+    """Medians over the repeats of lean and typed runs per N, and lean / typed: a table and key=value."""
+    table = ["| robots | path | runs | steps/s (median) | robot CPU all threads / main (ms, median) | "
+             "world_sim CPU (ms) |", "|---|---|---|---|---|---|"]
+    keys = []
+    for n in sizes:
+        med = {}
+        for path in ("typed", "lean"):
+            rs = [r for r in rows if r["robots"] == n and r["packet_path"] == path]
+            med[path] = {k: float(np.median([r[k] for r in rs])) for k in
+                         ("steps_per_s", "robot_cpu_ms_per_step", "robot_main_cpu_ms_per_step",
+                          "world_sim_cpu_ms_per_step")}
+            m = med[path]
+            table.append(f"| {n} | {path} | {len(rs)} | {m['steps_per_s']:.2f} | {m['robot_cpu_ms_per_step']:.1f} / "
+                         f"{m['robot_main_cpu_ms_per_step']:.1f} | {m['world_sim_cpu_ms_per_step']:.0f} |")
+        lean, typed = med["lean"], med["typed"]
+        keys.append(f"steps_per_s_{n}_typed={typed['steps_per_s']:.2f} steps_per_s_{n}_lean={lean['steps_per_s']:.2f} "
+                    f"robot_cpu_ms_{n}_typed={typed['robot_cpu_ms_per_step']:.1f} "
+                    f"robot_cpu_ms_{n}_lean={lean['robot_cpu_ms_per_step']:.1f} "
+                    f"rate_ratio_{n}={lean['steps_per_s'] / typed['steps_per_s']:.3f} "
+                    f"cpu_ratio_{n}={lean['robot_cpu_ms_per_step'] / typed['robot_cpu_ms_per_step']:.3f}")
+    return "\n".join(table), " ".join(keys)
 
 
 if __name__ == "__main__":

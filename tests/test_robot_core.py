@@ -9,9 +9,11 @@ import numpy as np
 import torch
 
 from coverage_interfaces.msg import Beacon, DualWeights, FieldObservation, GnnPacket, StepTick, WorldInfo
+from rclpy.serialization import serialize_message
 from geometry_msgs.msg import PoseStamped
 from robot_node import core as rcore
 from robot_node.controllers import decentralized_goal
+from robot_node.gnn_exchange import Packet
 from robot_node.lpac import LpacPolicy
 from world_sim import bus_validation as bv
 from world_sim.config import load_config
@@ -93,6 +95,10 @@ def packet_msg(pkt, run_id=RUN):
     return m
 
 
+def packet_cdr(pkt, run_id=RUN):
+    return serialize_message(packet_msg(pkt, run_id))
+
+
 def of(effects, kind):
     return [e for e in effects if isinstance(e, kind)]
 
@@ -100,8 +106,10 @@ def of(effects, kind):
 class Swarm:
     """N cores wired in-process: what one publishes reaches the others (``drop(src, dst)`` cuts a GNN link)."""
 
-    def __init__(self, cfg, controller="dcvt", policy=None, robots=range(N), now=0.0, drop=lambda src, dst: False):
+    def __init__(self, cfg, controller="dcvt", policy=None, robots=range(N), now=0.0, drop=lambda src, dst: False,
+                 cdr=False):
         self.cfg, self.now, self.drop = cfg, now, drop
+        self.packet = packet_cdr if cdr else packet_msg       # cdr: as the lean path's raw subscriptions
         self.fields = EpisodeSetup.make(cfg).world.fields
         self.cores = {i: rcore.RobotCore(cfg, i, controller, policy, trace_inputs=True, now=now) for i in robots}
         self.effects = {i: [] for i in self.cores}
@@ -125,7 +133,7 @@ class Swarm:
                 if isinstance(e, rcore.PublishBeacon) and (e.cell is None or e.cell in c.beacon_cells):
                     queue += [(j, x) for x in c.on_beacon(beacon_msg(src, e.step, e.position), self.now)]
                 elif isinstance(e, rcore.PublishPacket) and j != src and src in c.subs and not self.drop(src, j):
-                    queue += [(j, x) for x in c.on_packet(src, packet_msg(e.packet), self.now)]
+                    queue += [(j, x) for x in c.on_packet(src, self.packet(e.packet), self.now)]
 
     def feed(self, i, handler, msg):
         self.deliver(i, getattr(self.cores[i], handler)(msg, self.now))
@@ -375,6 +383,31 @@ def test_lpac_cores_with_the_fine_crop_equal_the_batched_network_on_the_swarms_i
         np.testing.assert_allclose(v, policy.act_batched(inputs, adj), atol=1e-5, rtol=0)
         assert np.abs(v).max() > 0.1                              # the robots move: new crops next step
         pos = integrate(pos, v, cfg)
+
+
+def test_cdr_packets_give_the_same_commands_bit_for_bit_and_malformed_ones_are_counted():
+    """runtime.packet_path lean: the cores take the packets as CDR bytes (raw subscriptions) and act
+    exactly as on the typed messages; bytes that are no GnnPacket are dropped as malformed_cdr."""
+    cfg = _cfg()
+    policy = _policy(cfg)
+    runs = {}
+    for cdr in (False, True):
+        sw = Swarm(cfg, "lpac", policy, cdr=cdr)
+        sw.start()
+        pos = START.copy()
+        for step in range(3):
+            sw.world_step(step, pos)
+            v = np.array([sw.commands(i)[step] for i in range(N)])
+            pos = integrate(pos, v, cfg)
+        runs[cdr] = (sw, np.array([[sw.commands(i)[t] for t in range(3)] for i in range(N)]))
+    np.testing.assert_array_equal(runs[True][1], runs[False][1])
+    assert np.abs(runs[True][1]).max() > 0.1
+    sw = runs[True][0]
+    c0 = sw.cores[0]
+    good = packet_cdr(Packet(1, c0.cur or 0, 0, 0, 1, START[1], np.zeros(c0.widths[0], np.float32)))
+    for bad in (good[:-3], b"\x00\x07" + good[2:], good + b"\x00" * 4, b""):
+        of(c0.on_packet(1, bad, sw.now), rcore.Log)
+    assert c0.dropped["malformed_cdr"] == 4
 
 
 def test_gnn_packet_timeout_goes_on_with_the_links_that_arrived():

@@ -97,7 +97,10 @@ def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
                + [f"robot_{i}" for i in range(N)])
 
 
-def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_config):
+@pytest.mark.parametrize("packet_path", ["lean", "typed"])
+def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_config, packet_path):
+    """Both packet paths (runtime.packet_path: raw CDR and the executor's spin loop, or the generated
+    messages and spin_once) give the batched network's actions, to 1e-5, and the same actions."""
     import torch
     from robot_node.lpac import LpacPolicy
     from robot_node.perception import num_channels
@@ -112,7 +115,9 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
     steps = 12
     shm_before = _shm()
     out = tmp_path / "lpac"
-    _launch(out, small_config, "lpac", steps, extra=["--model", str(model), "--trace-inputs"])
+    _launch(out, small_config, "lpac", steps, extra=["--model", str(model), "--trace-inputs",
+                                                       "--packet-path", packet_path])
+    assert f'packet_path = "{packet_path}"' in (out / "config.toml").read_text()
     _check_hygiene(out, shm_before)
 
     policy = LpacPolicy.load(model, cfg)
@@ -146,6 +151,11 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
     assert edges > 0, "no robot had a neighbour: the GNN exchange was not exercised"
     # robots moved: world positions follow the decentralized actions
     assert np.abs(positions[-1] - positions[0]).max() > 3.0
+    actions = np.array([[tr[i][t]["action"] for i in range(N)] for t in range(steps)])
+    (tmp_path.parent / f"lpac_actions_{packet_path}.npy").write_bytes(actions.tobytes())
+    other = tmp_path.parent / f"lpac_actions_{'typed' if packet_path == 'lean' else 'lean'}.npy"
+    if other.exists():           # the second of the two parametrised runs: the paths agree bit for bit
+        assert other.read_bytes() == actions.tobytes()
     print(f"max |decentralized - batched| = {worst:.2e}; {edges} directed edges; {band} subscriptions "
           f"in the margin band; {sub_changes} subscription changes after step 0 (changes: see the dcvt test)")
 

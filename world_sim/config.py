@@ -166,6 +166,10 @@ class RuntimeConfig:
     beacon_mode: str = _f("cells", "choice: beacons on the topic of the sender's cell, heard by the 3 x 3 block "
                           "around it (world_sim/beacon_cells.py); all = one topic for every robot",
                           choices=("cells", "all"))
+    packet_path: str = _f("lean", "measured (docs/ros_stack.md, 'The lean packet path'): GNN packets as raw CDR "
+                          "(world_sim/wire.py) and every node spinning in the executor's own loop; typed = "
+                          "generated message objects and one spin_once per callback, as before",
+                          choices=("lean", "typed"))
     viz_rate_hz: float = _f(1.0, "choice: world_sim's latched RViz/Foxglove topics (/viz/*) at most this often; "
                             "0 = none", lo=0.0, hi=100.0)
     viz_cell_m: float = _f(8.0, "choice: cell side of the /viz OccupancyGrids (1024 m world: 128 x 128 cells)",

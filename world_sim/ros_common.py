@@ -133,11 +133,17 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
             prof = cProfile.Profile(time.thread_time) if os.environ.get("COVERAGE_PROFILE_CPU") else cProfile.Profile()
             prof.enable()
         try:
-            while not stop and not getattr(node, "finished", False):
-                executor.spin_once(timeout_sec=STOP_POLL_S)
-                err = getattr(node, "fatal", None)
-                if err is not None:
-                    raise err
+            cfg = getattr(node, "cfg", None)
+            if cfg is not None and cfg.runtime.packet_path == "lean":
+                # The executor's own loop runs the callbacks; it returns when guard() sees the node
+                # finished or failed, or every STOP_POLL_S to look at the stop flag.
+                from rclpy.task import Future
+                node.spin_done = Future()
+                while not stop and not _ended(node):
+                    executor.spin_until_future_complete(node.spin_done, timeout_sec=STOP_POLL_S)
+            else:
+                while not stop and not _ended(node):
+                    executor.spin_once(timeout_sec=STOP_POLL_S)
         finally:
             if prof is not None:
                 prof.disable()
@@ -230,14 +236,28 @@ def _phase(name: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] shutdown: {name}", flush=True)
 
 
+def _ended(node) -> bool:
+    """The node finished by itself (``node.finished``); raises the error a callback stored."""
+    err = getattr(node, "fatal", None)
+    if err is not None:
+        raise err
+    return bool(getattr(node, "finished", False))
+
+
 def guard(node, fn):
-    """Wrap a callback: an exception is stored on the node (run_node re-raises it) instead of lost."""
+    """Wrap a callback: an exception is stored on the node (run_node re-raises it) instead of lost.
+    A node that is finished or failed after the callback ends run_node's spin (``node.spin_done``)."""
     def wrapped(*args):
         try:
             return fn(*args)
         except Exception as exc:  # noqa: BLE001 - re-raised by run_node
             if getattr(node, "fatal", None) is None:
                 node.fatal = exc
+        finally:
+            done = getattr(node, "spin_done", None)
+            if done is not None and not done.done() and (getattr(node, "finished", False)
+                                                         or getattr(node, "fatal", None) is not None):
+                done.set_result(True)
     return wrapped
 
 

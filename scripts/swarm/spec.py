@@ -92,6 +92,10 @@ _OPTIONS = [
                                            "Discovery Server on 127.0.0.1 that every node is a client of")),
     ("beacons", "--beacons", dict(default=None, choices=("cells", "all"),
                                   help="cells: a robot hears its 3 x 3 block of beacon cells; all: one topic")),
+    ("packet_path", "--packet-path", dict(default=None, choices=("lean", "typed"),
+                                          help="lean: GNN packets as raw CDR and nodes spinning in the executor's "
+                                               "loop (the default); typed: generated messages, one spin_once per "
+                                               "callback")),
     ("node_services", "--node-services", dict(default=None, choices=("on", "off"),
                                               help="off: nodes without ROS's parameter and type-description "
                                                    "services and /rosout (fewer discovery endpoints; ros2 param "
@@ -114,7 +118,7 @@ OVERRIDES = {"robots": "robots.num_robots", "steps": "episode.num_steps", "formu
              "packet_timeout_s": "runtime.packet_timeout_s", "gnn_loss": "runtime.gnn_loss",
              "loss_seed": "runtime.loss_seed", "dual_wait_s": "runtime.dual_wait_s",
              "external_timeout_s": "runtime.external_timeout_s", "viz_rate_hz": "runtime.viz_rate_hz",
-             "beacons": "runtime.beacon_mode"}
+             "beacons": "runtime.beacon_mode", "packet_path": "runtime.packet_path"}
 QUARTER_OF_STEP_TIMEOUT = ("round_timeout_s", "packet_timeout_s", "dual_wait_s")
 
 
@@ -156,6 +160,7 @@ class LaunchSpec:
     standin_cmd_timeout_s: float = 1.0
     discovery: str = "simple"
     beacons: str | None = None
+    packet_path: str | None = None
     node_services: str | None = None
     viz_rate_hz: float | None = None
     network: str = "loopback"

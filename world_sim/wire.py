@@ -1,0 +1,126 @@
+"""coverage_interfaces/GnnPacket as raw CDR bytes, without the generated Python message classes.
+
+The lean packet path (``runtime.packet_path = "lean"``) publishes and takes GNN packets serialised:
+the wire type is still GnnPacket, so ``topics.py echo``, the bag recorder and ``ros2 topic echo``
+decode them as before.  Building a typed message costs a GnnPacket, a Header and a Time object per
+packet on each side, and the rosidl converters; these functions replace that with one struct call.
+
+Layout (plain CDR, XCDR1, as Fast DDS writes ROS 2 messages): a 4-byte encapsulation header
+(00 01 little endian, 00 00 big endian), then the fields in .msg order, each aligned to its own size
+counted from the end of that header; strings are a uint32 length that includes the NUL, then the
+bytes; float32[] is a uint32 count, then the floats.
+
+``decode_gnn_packet`` takes bytes from the bus: anything malformed (truncated, a length past the end,
+a string without its NUL or not UTF-8, an unknown encapsulation, trailing bytes) raises
+``MalformedPacket`` and is never read past its end.  ``encode_gnn_packet`` returns exactly what
+``rclpy.serialization.serialize_message`` gives for the same GnnPacket (tests/test_wire.py).
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+_HEADER_LE, _HEADER_BE = b"\x00\x01\x00\x00", b"\x00\x00\x00\x00"
+_ORIGIN = 4                          # CDR alignment counts from the end of the encapsulation header
+
+
+class MalformedPacket(ValueError):
+    """Bytes that are not a serialised GnnPacket."""
+
+
+class WirePacket:
+    """The GnnPacket fields that the robot reads (``check_gnn_packet`` takes this or a typed message)."""
+    __slots__ = ("stamp_sec", "stamp_nanosec", "frame_id", "run_id", "sender", "step", "mode", "layer", "hop",
+                 "sender_degree", "sender_x_m", "sender_y_m", "features")
+
+    def __init__(self, **fields):
+        for k, v in fields.items():
+            setattr(self, k, v)
+
+
+def _align(pos: int, n: int) -> int:
+    return _ORIGIN + (pos - _ORIGIN + n - 1) // n * n
+
+
+def _string(buf, pos: int, order: str, what: str) -> tuple[str, int]:
+    (n,) = struct.unpack_from(order + "I", buf, pos)
+    pos += 4
+    if n < 1 or pos + n > len(buf) or buf[pos + n - 1] != 0:
+        raise MalformedPacket(f"{what}: length {n} at byte {pos - 4} of {len(buf)}, or no NUL terminator")
+    try:
+        return bytes(buf[pos:pos + n - 1]).decode("utf-8"), pos + n
+    except UnicodeDecodeError as exc:
+        raise MalformedPacket(f"{what}: not UTF-8 ({exc.reason})") from None
+
+
+def decode_gnn_packet(buf) -> WirePacket:
+    """Parse serialised GnnPacket bytes (see the module docstring); raises MalformedPacket."""
+    head = bytes(buf[:4])
+    if head[:2] == _HEADER_LE[:2]:
+        order = "<"
+    elif head[:2] == _HEADER_BE[:2]:
+        order = ">"
+    else:
+        raise MalformedPacket(f"encapsulation {head.hex()!r}: not plain CDR")
+    try:
+        sec, nanosec = struct.unpack_from(order + "iI", buf, 4)
+        frame_id, pos = _string(buf, 12, order, "header.frame_id")
+        pos = _align(pos, 8)
+        (run_id,) = struct.unpack_from(order + "Q", buf, pos)
+        sender, pos = _string(buf, pos + 8, order, "sender")
+        pos = _align(pos, 4)
+        step, mode, layer, hop = struct.unpack_from(order + "IBBB", buf, pos)
+        pos = _align(pos + 7, 2)
+        (degree,) = struct.unpack_from(order + "H", buf, pos)
+        pos = _align(pos + 2, 8)
+        x, y = struct.unpack_from(order + "dd", buf, pos)
+        pos = _align(pos + 16, 4)
+        (count,) = struct.unpack_from(order + "I", buf, pos)
+    except struct.error:
+        raise MalformedPacket(f"truncated: {len(buf)} bytes") from None
+    pos += 4
+    if len(buf) != pos + 4 * count:
+        raise MalformedPacket(f"{count} features need {pos + 4 * count} bytes, the packet has {len(buf)}")
+    feats = np.frombuffer(buf, np.dtype(order + "f4"), count, pos).astype(np.float32)
+    return WirePacket(stamp_sec=sec, stamp_nanosec=nanosec, frame_id=frame_id, run_id=run_id, sender=sender,
+                      step=step, mode=mode, layer=layer, hop=hop, sender_degree=degree, sender_x_m=x,
+                      sender_y_m=y, features=feats)
+
+
+def _pad(out: bytearray, n: int) -> None:
+    out += bytes((-(len(out) - _ORIGIN)) % n)
+
+
+def _put_string(out: bytearray, s: str, order: str) -> None:
+    raw = s.encode("utf-8")
+    _pad(out, 4)
+    out += struct.pack(order + "I", len(raw) + 1)
+    out += raw
+    out += b"\x00"
+
+
+def encode_gnn_packet(*, stamp_sec: int, stamp_nanosec: int, frame_id: str, run_id: int, sender: str, step: int,
+                      mode: int, layer: int, hop: int, sender_degree: int, sender_x_m: float, sender_y_m: float,
+                      features: np.ndarray, order: str = "<") -> bytes:
+    """CDR of a GnnPacket, little endian (what serialize_message writes here) unless ``order`` is ">";
+    the ranges are the .msg types' (struct.error outside them)."""
+    if order not in ("<", ">"):
+        raise ValueError(f"order must be '<' or '>', got {order!r}")
+    out = bytearray(_HEADER_LE if order == "<" else _HEADER_BE)
+    out += struct.pack(order + "iI", stamp_sec, stamp_nanosec)
+    _put_string(out, frame_id, order)
+    _pad(out, 8)
+    out += struct.pack(order + "Q", run_id)
+    _put_string(out, sender, order)
+    _pad(out, 4)
+    out += struct.pack(order + "IBBB", step, mode, layer, hop)
+    _pad(out, 2)
+    out += struct.pack(order + "H", sender_degree)
+    _pad(out, 8)
+    out += struct.pack(order + "dd", sender_x_m, sender_y_m)
+    f = np.ascontiguousarray(features, np.dtype(order + "f4")).reshape(-1)
+    _pad(out, 4)
+    out += struct.pack(order + "I", f.size)
+    out += f.tobytes()
+    return bytes(out)
