@@ -96,6 +96,14 @@ class BeaconCells: cells: frozenset   # beacon_mode cells: the cell topics to su
 
 
 @dataclass(frozen=True)
+class RenewSubscriptions:
+    """Destroy and re-create these subscriptions: a reader still missing a writer that the tick says is
+    there, so DDS discovers the pair again (a new reader gets a latched writer's history)."""
+    cells: frozenset = frozenset()     # beacon cell topics (None: the one beacon topic)
+    peers: frozenset = frozenset()     # /<peer>/gnn topics
+
+
+@dataclass(frozen=True)
 class PublishCommand:
     step: int
     velocity: np.ndarray     # (2,) m/s
@@ -184,6 +192,8 @@ class RobotCore:
         self.grid = BeaconGrid.from_config(cfg) if rt.beacon_mode == "cells" else None
         self.beacon_cells: frozenset = frozenset()   # cells subscribed to (beacon_mode cells)
         self.beacon_cells_step = -1                  # the step they last changed at
+        self.renewed_t: float | None = None          # last RenewSubscriptions in this phase or round
+        self.renew_logged_step: int | None = None
         self.rejections = bv.RejectionLog()
         self.dropped: Counter = Counter()
         self.missing_links: Counter = Counter()
@@ -455,9 +465,14 @@ class RobotCore:
         if self.phase is Phase.BEACON:
             # new cell subscriptions (and a peer's new cell writer) are still being matched: wait longer
             limit = rt.first_round_timeout_s if first or self.beacon_cells_step == self.cur else rt.round_timeout_s
+            heard = self.beacons.get(self.cur, {})
+            missing = [j for j in self._expected_beacons(self.cur) if j not in heard]
+            if not first and missing and self._renew_due(now, self.phase_t0):
+                tick = self.ticks[self.cur]
+                where = dict(zip(tick.live, tick.cells)) if self.grid is not None else {}
+                cells = frozenset(where.get(j) for j in missing) & (self.beacon_cells if self.grid else {None})
+                self._renew(RenewSubscriptions(cells=cells), f"no beacon from robots {missing}")
             if now - self.phase_t0 > limit:
-                heard = self.beacons.get(self.cur, {})
-                missing = [j for j in self._expected_beacons(self.cur) if j not in heard]
                 self._fx.append(Log("error", f"step {self.cur}: no beacon from robots {missing} within {limit} s; "
                                              f"acting without them"))
                 self.dropped["beacon_timeout"] += 1
@@ -475,6 +490,9 @@ class RobotCore:
             # A link whose subscription has not matched yet is still being discovered: wait longer.
             unmatched = [j for j in self.exchange.missing() if j in self.subs and discovery.gnn.get(j, 0) == 0]
             limit = rt.first_round_timeout_s if unmatched else rt.packet_timeout_s
+            if unmatched and not first and self._renew_due(now, self.round_t0):
+                self._renew(RenewSubscriptions(peers=frozenset(unmatched)),
+                            f"GNN links {unmatched} not matched (layer {self.exchange.layer} hop {self.exchange.hop})")
             if now - self.round_t0 > limit:
                 # Lost packets: go on with the links that arrived (logged once per peer, then counted).
                 for j in self.exchange.missing():
@@ -484,6 +502,24 @@ class RobotCore:
                 self._send(self.exchange.give_up_round(), now)
         self._advance(now)
         return self._done()
+
+    def _renew_due(self, now: float, since: float) -> bool:
+        """Every round_timeout_s of a wait (since ``since``, the phase's or the round's start)."""
+        last = since if self.renewed_t is None or self.renewed_t < since else self.renewed_t
+        if now - last < self.cfg.runtime.round_timeout_s:
+            return False
+        self.renewed_t = now
+        return True
+
+    def _renew(self, fx: RenewSubscriptions, why: str) -> None:
+        if not (fx.cells or fx.peers):
+            return
+        self.io["subscriptions_renewed"] += len(fx.cells) + len(fx.peers)
+        if self.cur != self.renew_logged_step:       # one line per step
+            self.renew_logged_step = self.cur
+            self._fx.append(Log("warning", f"step {self.cur}: {why} after {self.cfg.runtime.round_timeout_s} s; "
+                                           f"renewing those subscriptions (further renewals counted)"))
+        self._fx.append(fx)
 
     def _announce(self, step: int, now: float) -> None:
         self._ready_announced = (step, now)

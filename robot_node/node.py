@@ -92,8 +92,7 @@ class RobotNode(Node):
         self.beacon_subs: dict = {}          # cell (None: the one topic) -> Subscription
         self.beacon_pubs: dict = {}          # cell (None: the one topic) -> Publisher
         if self.core.grid is None:
-            self.beacon_subs[None] = self.create_subscription(Beacon, rc.BEACON, feed(self.core.on_beacon),
-                                                              self.beacon_reader_qos)
+            self._subscribe_beacons(None)
             self.beacon_pubs[None] = self.create_publisher(Beacon, rc.BEACON, self.beacon_qos)
         self.pub_gnn = self.create_publisher(GnnPacket, rc.robot_topic(robot, "gnn"), self.gnn_qos)
         self.stamped = rt.cmd_vel_type == "twist_stamped"
@@ -136,14 +135,18 @@ class RobotNode(Node):
                 for cell in set(self.beacon_subs) - fx.cells:
                     self.destroy_subscription(self.beacon_subs.pop(cell))
                 for cell in sorted(fx.cells - set(self.beacon_subs)):
-                    self.beacon_subs[cell] = self.create_subscription(
-                        Beacon, self.core.grid.topic(cell), self._feed(self.core.on_beacon), self.beacon_reader_qos)
+                    self._subscribe_beacons(cell)
+            elif isinstance(fx, rcore.RenewSubscriptions):
+                for cell in fx.cells & set(self.beacon_subs):
+                    self.destroy_subscription(self.beacon_subs.pop(cell))
+                    self._subscribe_beacons(cell)
+                for peer in fx.peers & set(self.peer_subs):
+                    self.destroy_subscription(self.peer_subs.pop(peer))
+                    self._subscribe_packets(peer)
             elif isinstance(fx, rcore.PublishCommand):
                 self._publish_command(fx.step, fx.velocity)
-            elif isinstance(fx, rcore.Subscribe):      # lean: the callback gets the CDR bytes (core decodes)
-                self.peer_subs[fx.peer] = self.create_subscription(
-                    GnnPacket, rc.robot_topic(fx.peer, "gnn"), self._on_packet(fx.peer), self.gnn_reader_qos,
-                    raw=self.lean)
+            elif isinstance(fx, rcore.Subscribe):
+                self._subscribe_packets(fx.peer)
             elif isinstance(fx, rcore.Unsubscribe):
                 self.destroy_subscription(self.peer_subs.pop(fx.peer))
             elif isinstance(fx, rcore.AnnounceReady):
@@ -159,6 +162,16 @@ class RobotNode(Node):
                     self.trace.flush()
             else:
                 raise TypeError(f"unknown effect {fx!r}")
+
+    def _subscribe_beacons(self, cell) -> None:
+        topic = rc.BEACON if cell is None else self.core.grid.topic(cell)
+        self.beacon_subs[cell] = self.create_subscription(Beacon, topic, self._feed(self.core.on_beacon),
+                                                          self.beacon_reader_qos)
+
+    def _subscribe_packets(self, peer: int) -> None:
+        """lean: the callback gets the CDR bytes (the core decodes them)."""
+        self.peer_subs[peer] = self.create_subscription(GnnPacket, rc.robot_topic(peer, "gnn"),
+                                                        self._on_packet(peer), self.gnn_reader_qos, raw=self.lean)
 
     def _beacon_publisher(self, cell):
         """The writer of a cell's beacon topic, created the first time the robot is in that cell (kept:

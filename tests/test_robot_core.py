@@ -338,6 +338,36 @@ def test_beacon_timeout_acts_without_the_silent_robot():
     assert 1 in sw.commands(0)
 
 
+def test_a_beacon_reader_missing_a_live_peer_is_renewed_every_round_timeout():
+    """A reader that DDS never matched with a peer's writer (seen at 32 robots: a robot's new cell writer
+    was never matched by one reader in its block) is re-created every round_timeout_s of the wait,
+    so discovery runs again; once the beacon comes, the step goes on."""
+    cfg = _cfg()
+    rt = cfg.runtime
+    sw = Swarm(cfg, robots=(0, 1))               # robot 2 is live and in robot 0's block, but silent
+    pos = np.array([[60.0, 60.0], [120.0, 80.0], [100.0, 100.0]])       # cells 0, 1, 4 (97 m cells)
+    sw.start()
+    sw.world_step(0, pos)
+    sw.timer(rt.first_round_timeout_s + 1)       # step 0: discovery's long wait, no renewal
+    assert 0 in sw.commands(0) and not of(sw.effects[0], rcore.RenewSubscriptions)
+    pos[0] = [100.0, 60.0]                       # robot 0 enters cell 1: new cells, so the long wait
+    sw.world_step(1, pos)
+    assert sw.cores[0].beacon_cells_step == 1 and 4 in sw.cores[0].beacon_cells
+    for k in range(3):
+        sw.timer(rt.round_timeout_s + 0.01)
+        assert len(of(sw.effects[0], rcore.RenewSubscriptions)) == k + 1 and 1 not in sw.commands(0)
+    assert set(of(sw.effects[0], rcore.RenewSubscriptions)) == {rcore.RenewSubscriptions(cells=frozenset({4}))}
+    assert sum("renewing those subscriptions" in e.text for e in of(sw.effects[0], rcore.Log)) == 1
+    sw.feed(0, "on_beacon", beacon_msg(2, 1, pos[2]))        # the renewed reader gets the latched beacon
+    assert 1 in sw.commands(0)
+    rec = sw.traces(0)[1]
+    assert rec["io"]["subscriptions_renewed"] == 3
+    assert rec["dropped"]["beacon_timeout"] == sw.traces(0)[0]["dropped"]["beacon_timeout"] == 1   # step 0's
+    # robot 1 kept its cells: after round_timeout_s it renewed once and acted without robot 2
+    assert of(sw.effects[1], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(cells=frozenset({4}))]
+    assert sw.traces(1)[1]["dropped"]["beacon_timeout"] == 2 and sw.traces(1)[1]["neighbours"] == [0]
+
+
 # -- LPAC: exact GNN rounds, packet timeout ------------------------------------------------------------
 def _lpac_at_step_0(**swarm_options):
     cfg = _cfg()
@@ -431,6 +461,26 @@ def test_gnn_packet_timeout_goes_on_with_the_links_that_arrived():
 
 
 # -- joining, revival, real time -------------------------------------------------------------------------
+def test_an_unmatched_gnn_link_after_step_0_is_renewed_every_round_timeout_while_it_waits():
+    cut = {"on": False}
+    cfg, _, sw = _lpac_at_step_0(drop=lambda src, dst: cut["on"] and (src, dst) == (1, 0))
+    assert 0 in sw.commands(0) and not of(sw.effects[0], rcore.RenewSubscriptions)
+    cut["on"] = True                                  # step 1: robot 0's reader of /robot_1/gnn lost its match
+    v = np.array([sw.commands(i)[0] for i in range(N)])
+    sw.world_step(1, integrate(START, v, cfg))
+    c0 = sw.cores[0]
+    assert c0.phase is rcore.Phase.GNN and 1 not in sw.commands(0)
+    unmatched = rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 0})
+    for k in range(2):
+        sw.timer(cfg.runtime.round_timeout_s + 0.01, unmatched)
+        assert of(sw.effects[0], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(peers=frozenset({1}))] * (k + 1)
+        assert c0.exchange.layer == 0 and c0.exchange.hop == 0     # still waiting (discovery's long timeout)
+    sw.timer(cfg.runtime.round_timeout_s + 0.01, rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 1}))
+    assert len(of(sw.effects[0], rcore.RenewSubscriptions)) == 2    # matched: no renewal, the packet timeout
+    assert {e.peers for e in of(sw.effects[1], rcore.RenewSubscriptions)} == {frozenset({0})}  # 1 waits on 0
+    assert not of(sw.effects[2], rcore.RenewSubscriptions)          # isolated robot 2 waits for nobody
+
+
 def test_a_robot_started_mid_episode_joins_at_the_current_step_with_empty_maps():
     cfg = _cfg()
     sw = Swarm(cfg, robots=(0,))
