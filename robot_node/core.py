@@ -499,7 +499,12 @@ class RobotCore:
                     self._reject(bv.ns(j), bv.Rejection("lost_packet", f"step {self.cur}: no packet for layer "
                                  f"{self.exchange.layer} hop {self.exchange.hop} within {limit} s; the round goes "
                                  f"on without this link"))
+                was_silent = set(self.exchange.silent)
                 self._send(self.exchange.give_up_round(), now)
+                for j in sorted(self.exchange.silent - was_silent):
+                    self._fx.append(Log("warning", f"step {self.cur}: robot_{j} missed "
+                                                   f"{self.cfg.runtime.gnn_silent_rounds} GNN rounds in a row; "
+                                                   f"this step's later rounds go on without it"))
         self._advance(now)
         return self._done()
 
@@ -659,7 +664,8 @@ class RobotCore:
             self.exchange = DelayedExchange(self.policy.net, self.id, step, p, self.neighbours, x0, self.r_c,
                                             self.prev_sent)
         else:
-            self.exchange = GnnExchange(self.policy.net, self.id, step, p, self.neighbours, x0, self.r_c)
+            self.exchange = GnnExchange(self.policy.net, self.id, step, p, self.neighbours, x0, self.r_c,
+                                        silent_rounds=self.cfg.runtime.gnn_silent_rounds)
         self.phase, self.phase_t0, self.round_t0 = Phase.GNN, now, now
         self.step_rounds = []
         self._send(self.exchange.start(), now)

@@ -103,6 +103,7 @@ class GnnExchange:
     neighbours: list[int]
     x0: torch.Tensor                      # perception features (cnn_feature_dim,)
     comm_radius_m: float
+    silent_rounds: int = 0                # missed rounds in a row that leave a neighbour out of the step (0: never)
     dropped: Counter = field(default_factory=Counter)
     used: int = 0
     layer: int = field(init=False, default=0)
@@ -113,6 +114,8 @@ class GnnExchange:
     _sent_rounds: set = field(init=False, default_factory=set)
     _skipped: dict = field(init=False, default_factory=dict)    # (layer, hop) -> neighbours given up on
     missing_links: Counter = field(default_factory=Counter)     # neighbour -> rounds done without its packet
+    silent: set = field(init=False, default_factory=set)       # neighbours left out of the rest of the step
+    _missed_in_a_row: Counter = field(init=False, default_factory=Counter)
 
     def __post_init__(self):
         self.neighbours = sorted(int(j) for j in self.neighbours)
@@ -160,9 +163,15 @@ class GnnExchange:
                     if self.degree:                 # nobody in range: nobody to send to
                         out.append(self._packet())
                 box = self._inbox.get(key, {})
-                if len(box) < self.degree and key not in self._skipped:
+                if key not in self._skipped and any(j not in box for j in self.neighbours if j not in self.silent):
                     break
-                received = [box[j] for j in self.neighbours if j in box]   # ascending sender, as staged_forward
+                # ascending sender, as staged_forward; a silent neighbour's packet is not used even if it came
+                received = [box[j] for j in self.neighbours if j in box and j not in self.silent]
+                for j in self.neighbours:
+                    if j in box and j not in self.silent:
+                        self._missed_in_a_row[j] = 0
+                    else:
+                        self.missing_links[j] += 1
                 self._inbox.pop(key, None)
                 self.used += len(received)
                 self._hops.append(neighbour_sum(self._hops[0], self.degree, received))
@@ -187,6 +196,9 @@ class GnnExchange:
         if pkt.mode != MODE_EXACT:
             self.dropped["wrong_mode"] += 1
             return []
+        if pkt.sender in self.silent:            # left out of this step after missing rounds in a row
+            self.dropped["late"] += 1
+            return []
         if (pkt.layer, pkt.hop) < (self.layer, self.hop):
             # its round is complete: a re-delivery, or a packet that came after the round timed out
             self.dropped["late" if pkt.sender in self._skipped.get((pkt.layer, pkt.hop), ()) else "duplicate"] += 1
@@ -202,18 +214,25 @@ class GnnExchange:
         return self._advance() if self._started else []
 
     def missing(self) -> list[int]:
-        """Neighbours whose packet for the current round has not arrived."""
+        """Neighbours whose packet for the current round has not arrived (silent ones not counted)."""
         box = self._inbox.get((self.layer, self.hop), {})
-        return [j for j in self.neighbours if j not in box]
+        return [j for j in self.neighbours if j not in box and j not in self.silent]
 
     def give_up_round(self) -> list[Packet]:
         """Complete the current round with the links that arrived (a lost packet's term is left out of
-        the sum; degrees are unchanged).  Returns the packets now due."""
+        the sum; degrees are unchanged).  A neighbour that has now missed ``silent_rounds`` rounds in a
+        row (a dead or frozen robot) is not waited for in the step's later rounds: waiting for it round
+        after round would outlast world_sim's step timeout, and this robot would be marked dead too.
+        Which rounds are missed depends only on which packets never came, so runs with injected loss
+        stay reproducible.  Returns the packets now due."""
         if self.done:
             return []
         missing = self.missing()
         self._skipped[(self.layer, self.hop)] = set(missing)
-        self.missing_links.update(missing)
+        for j in missing:
+            self._missed_in_a_row[j] += 1
+            if self.silent_rounds and self._missed_in_a_row[j] >= self.silent_rounds:
+                self.silent.add(j)
         return self._advance()
 
 
@@ -237,6 +256,7 @@ class DelayedExchange:
     dropped: Counter = field(default_factory=Counter)
     used: int = 0
     missing_links: Counter = field(default_factory=Counter)
+    silent: frozenset = frozenset()       # one packet per step: no later round to leave anyone out of
     sent: list | None = field(init=False, default=None)
     _inbox: dict = field(init=False, default_factory=dict)
     _out: torch.Tensor | None = field(init=False, default=None)

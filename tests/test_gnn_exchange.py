@@ -115,6 +115,32 @@ def test_packets_are_checked_and_counted():
     assert e.used == 2
 
 
+def test_a_neighbour_silent_for_two_rounds_is_left_out_of_the_rest_of_the_step():
+    """silent_rounds 2: robot 2 misses rounds (0,0) and (0,1); from then on robot 0 completes each round
+    with robot 1 alone, and a packet of robot 2 that comes later is dropped as late, never used."""
+    policy, _, _ = _swarm()
+    width = CFG.model.cnn_feature_dim
+    own, near = np.array([100.0, 100.0]), np.array([150.0, 100.0])
+    e = GnnExchange(policy.net, 0, 3, own, [1, 2], torch.zeros(width), 96.0, silent_rounds=2)
+    e.start()
+    ok = np.ones(width, np.float32)
+    e.receive(Packet(1, 3, 0, 0, 2, near, ok))
+    assert e.missing() == [2] and e.give_up_round() and e.silent == set()        # one miss: still waited for
+    e.receive(Packet(1, 3, 0, 1, 2, near, e._hops[-1].numpy()))
+    assert e.missing() == [2]
+    e.give_up_round()
+    assert e.silent == {2} and e.missing() == [1]        # two in a row: left out, only robot 1 waited for
+    assert e.receive(Packet(2, 3, 0, 2, 2, near, ok)) == [] and e.dropped["late"] == 1
+    rounds = sum(g.hops for g in policy.net.gnn)
+    k = 2
+    while not e.done:                                     # robot 1 alone completes every later round
+        layer, hop = e.layer, e.hop
+        out = e.receive(Packet(1, 3, layer, hop, 2, near, e._hops[-1].numpy().copy()))
+        assert (e.layer, e.hop) != (layer, hop) and out is not None
+        k += 1
+    assert k == rounds and e.missing_links == {2: rounds} and e.used == rounds
+
+
 def test_isolated_robot_needs_no_packet():
     policy, _, _ = _swarm()
     e = GnnExchange(policy.net, 0, 0, np.zeros(2), [], torch.ones(CFG.model.cnn_feature_dim), 96.0)

@@ -6,6 +6,7 @@ others) and world_sim's messages are built here; time is passed in, so timeouts 
 import array
 
 import numpy as np
+import pytest
 import torch
 
 from coverage_interfaces.msg import Beacon, DualWeights, FieldObservation, GnnPacket, StepTick, WorldInfo
@@ -440,24 +441,45 @@ def test_cdr_packets_give_the_same_commands_bit_for_bit_and_malformed_ones_are_c
     assert c0.dropped["malformed_cdr"] == 4
 
 
-def test_gnn_packet_timeout_goes_on_with_the_links_that_arrived():
-    cfg, _, sw = _lpac_at_step_0(drop=lambda src, dst: (src, dst) == (1, 0))   # 1 -> 0 is lost
+@pytest.mark.parametrize("silent_rounds", [2, 0])
+def test_gnn_packet_timeout_goes_on_with_the_links_that_arrived(silent_rounds):
+    """Each lost packet costs one packet timeout; after runtime.gnn_silent_rounds misses in a row the peer
+    is not waited for in the step's later rounds (0: it is waited for in every round)."""
+    cfg = _cfg(**{"runtime.gnn_silent_rounds": silent_rounds})
+    sw = Swarm(cfg, "lpac", _policy(cfg), drop=lambda src, dst: (src, dst) == (1, 0))   # 1 -> 0 is lost
+    sw.start()
+    sw.world_step(0, START)
     c0 = sw.cores[0]
     assert c0.phase is rcore.Phase.GNN and 0 not in sw.commands(0)
     unmatched = rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 0})
     sw.timer(cfg.runtime.packet_timeout_s + 1, unmatched)          # link not matched yet: waits longer
     assert 0 not in sw.commands(0) and c0.exchange.layer == 0
     rounds = cfg.model.gnn_layers * cfg.model.gnn_hops
+    assert rounds > 2
+    waits = silent_rounds or rounds
     matched = rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 1})
-    for _ in range(rounds):
+    for _ in range(waits):
         assert 0 not in sw.commands(0)
         sw.timer(cfg.runtime.packet_timeout_s + 0.01, matched)
     assert 0 in sw.commands(0)
     rec = sw.traces(0)[0]
     assert rec["missing_links"] == {"robot_1": rounds} and rec["used_packets"] == 0
-    assert rec["bad_input"] == {"robot_1:lost_packet": rounds}
+    assert rec["bad_input"] == {"robot_1:lost_packet": waits}
     assert sum("dropped lost_packet input from robot_1" in e.text for e in of(sw.effects[0], rcore.Log)) == 1
+    assert sum("robot_1 missed 2 GNN rounds in a row" in e.text
+               for e in of(sw.effects[0], rcore.Log)) == (1 if silent_rounds else 0)
     assert sw.traces(1)[0]["used_packets"] == rounds                # 0 -> 1 arrived
+
+
+def test_a_lost_delayed_packet_times_out_and_the_robot_acts_without_that_link():
+    cfg = _cfg(**{"runtime.gnn_mode": "delayed"})
+    sw = Swarm(cfg, "lpac", _policy(cfg), drop=lambda src, dst: (src, dst) == (1, 0))   # 1 -> 0 is lost
+    sw.start()
+    sw.world_step(0, START)
+    assert 0 not in sw.commands(0) and 0 in sw.commands(1)
+    sw.timer(cfg.runtime.packet_timeout_s + 0.01, rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 1}))
+    assert 0 in sw.commands(0)
+    assert sw.traces(0)[0]["missing_links"] == {"robot_1": 1}
 
 
 # -- joining, revival, real time -------------------------------------------------------------------------

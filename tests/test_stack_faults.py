@@ -104,6 +104,21 @@ def test_gnn_with_10pct_packet_loss_finishes_with_the_links_that_arrived(tmp_pat
           f"{max(rows[-1]['costs']):.4f}; {injected} packets lost, {missing} links left out")
 
 
+def test_an_lpac_robot_killed_mid_run_costs_its_neighbours_no_step(tmp_path, small_config, random_model):
+    """SIGKILL an LPAC robot while the swarm steps back to back, so most likely inside its GNN rounds:
+    its neighbours leave it out of the step after runtime.gnn_silent_rounds missed rounds, and only it is
+    marked dead. Waiting one packet timeout per round instead outlasted the step timeout, and a neighbour
+    was marked dead with it (seen here; a kill between two steps costs one beacon timeout, and passes
+    either way)."""
+    out = tmp_path / "killed_lpac"
+    steps = 400
+    _run_and_kill(out, small_config, "lpac", steps, ["--model", str(random_model)], "robot_2", 8)
+    world = json.loads((out / "world_sim_summary.json").read_text())
+    assert list(world["dead"]) == ["2"], world["dead"]
+    rows = _rows(out)
+    assert len(rows) == steps + 1 and all(r["live"] == [0, 1, 3, 4, 5] for r in rows[world["dead"]["2"] + 1:])
+
+
 def test_delayed_gnn_on_the_stack_equals_the_in_process_delayed_filter(tmp_path, small_config, random_model):
     from robot_node.lpac import LpacPolicy
     from robot_node.perception import num_channels

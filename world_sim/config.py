@@ -147,6 +147,10 @@ class RuntimeConfig:
                                       lo=0.0, lo_open=True, hi=86400.0)
     packet_timeout_s: float = _f(5.0, "choice: a GNN round waits this long for a packet, then goes on without "
                                  "that link (default: round_timeout_s)", lo=0.0, lo_open=True, hi=86400.0)
+    gnn_silent_rounds: int = _f(2, "choice: a neighbour that missed this many exact-GNN rounds in a row is not "
+                                "waited for in the step's later rounds, so a dead robot costs its neighbours "
+                                "2 packet timeouts, not L x K (15 x 5 s would outlast the 20 s step timeout and "
+                                "get them marked dead too); 0 = wait every round", lo=0, hi=1000)
     dual_wait_s: float = _f(5.0, "choice: a due dual update not received this long keeps the last weights",
                             lo=0.0, lo_open=True, hi=86400.0)
     start_timeout_s: float = _f(300.0, "choice: the launcher gives up when step 0 has not come by then",
