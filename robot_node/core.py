@@ -192,7 +192,7 @@ class RobotCore:
         self.grid = BeaconGrid.from_config(cfg) if rt.beacon_mode == "cells" else None
         self.beacon_cells: frozenset = frozenset()   # cells subscribed to (beacon_mode cells)
         self.beacon_cells_step = -1                  # the step they last changed at
-        self.renewed_t: float | None = None          # last RenewSubscriptions in this phase or round
+        self.renew_since, self.renew_count = None, 0  # the wait being renewed in, renewals so far
         self.renew_logged_step: int | None = None
         self.rejections = bv.RejectionLog()
         self.dropped: Counter = Counter()
@@ -509,11 +509,16 @@ class RobotCore:
         return self._done()
 
     def _renew_due(self, now: float, since: float) -> bool:
-        """Every round_timeout_s of a wait (since ``since``, the phase's or the round's start)."""
-        last = since if self.renewed_t is None or self.renewed_t < since else self.renewed_t
-        if now - last < self.cfg.runtime.round_timeout_s:
+        """After renew_after_s of a wait (``since``: the phase's or the round's start), then 3x, 7x, ...:
+        each renewal restarts DDS matching, so the gaps double to let a slow match finish."""
+        after = self.cfg.runtime.renew_after_s
+        if not after:
             return False
-        self.renewed_t = now
+        if self.renew_since != since:
+            self.renew_since, self.renew_count = since, 0
+        if now - since < after * (2 ** (self.renew_count + 1) - 1):
+            return False
+        self.renew_count += 1
         return True
 
     def _renew(self, fx: RenewSubscriptions, why: str) -> None:
@@ -522,7 +527,7 @@ class RobotCore:
         self.io["subscriptions_renewed"] += len(fx.cells) + len(fx.peers)
         if self.cur != self.renew_logged_step:       # one line per step
             self.renew_logged_step = self.cur
-            self._fx.append(Log("warning", f"step {self.cur}: {why} after {self.cfg.runtime.round_timeout_s} s; "
+            self._fx.append(Log("warning", f"step {self.cur}: {why} after {self.cfg.runtime.renew_after_s} s; "
                                            f"renewing those subscriptions (further renewals counted)"))
         self._fx.append(fx)
 

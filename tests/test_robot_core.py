@@ -339,12 +339,14 @@ def test_beacon_timeout_acts_without_the_silent_robot():
     assert 1 in sw.commands(0)
 
 
-def test_a_beacon_reader_missing_a_live_peer_is_renewed_every_round_timeout():
+def test_a_beacon_reader_missing_a_live_peer_is_renewed_with_doubling_gaps():
     """A reader that DDS never matched with a peer's writer (seen at 32 robots: a robot's new cell writer
-    was never matched by one reader in its block) is re-created every round_timeout_s of the wait,
-    so discovery runs again; once the beacon comes, the step goes on."""
-    cfg = _cfg()
+    was never matched by one reader in its block) is re-created after renew_after_s of the wait, then
+    after 3x and 7x (each renewal restarts matching), so discovery runs again; once the beacon comes,
+    the step goes on."""
+    cfg = _cfg(**{"runtime.renew_after_s": 2.0})
     rt = cfg.runtime
+    assert rt.round_timeout_s == 5.0
     sw = Swarm(cfg, robots=(0, 1))               # robot 2 is live and in robot 0's block, but silent
     pos = np.array([[60.0, 60.0], [120.0, 80.0], [100.0, 100.0]])       # cells 0, 1, 4 (97 m cells)
     sw.start()
@@ -354,9 +356,17 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_every_round_timeout():
     pos[0] = [100.0, 60.0]                       # robot 0 enters cell 1: new cells, so the long wait
     sw.world_step(1, pos)
     assert sw.cores[0].beacon_cells_step == 1 and 4 in sw.cores[0].beacon_cells
-    for k in range(3):
-        sw.timer(rt.round_timeout_s + 0.01)
-        assert len(of(sw.effects[0], rcore.RenewSubscriptions)) == k + 1 and 1 not in sw.commands(0)
+    renewals = lambda i: len(of(sw.effects[i], rcore.RenewSubscriptions))   # noqa: E731
+    sw.timer(1.9)
+    assert renewals(0) == 0
+    sw.timer(0.2)                                # 2.1 s: the first renewal
+    assert renewals(0) == 1 and renewals(1) == 1 and 1 not in sw.commands(0)
+    sw.timer(3.8)                                # 5.9 s: robot 1 (no new cells) has acted without robot 2
+    assert renewals(0) == 1 and 1 in sw.commands(1)
+    sw.timer(0.2)                                # 6.1 s: robot 0's second renewal
+    assert renewals(0) == 2 and 1 not in sw.commands(0)
+    sw.timer(8.0)                                # 14.1 s: the third
+    assert renewals(0) == 3 and 1 not in sw.commands(0)
     assert set(of(sw.effects[0], rcore.RenewSubscriptions)) == {rcore.RenewSubscriptions(cells=frozenset({4}))}
     assert sum("renewing those subscriptions" in e.text for e in of(sw.effects[0], rcore.Log)) == 1
     sw.feed(0, "on_beacon", beacon_msg(2, 1, pos[2]))        # the renewed reader gets the latched beacon
@@ -364,9 +374,16 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_every_round_timeout():
     rec = sw.traces(0)[1]
     assert rec["io"]["subscriptions_renewed"] == 3
     assert rec["dropped"]["beacon_timeout"] == sw.traces(0)[0]["dropped"]["beacon_timeout"] == 1   # step 0's
-    # robot 1 kept its cells: after round_timeout_s it renewed once and acted without robot 2
     assert of(sw.effects[1], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(cells=frozenset({4}))]
     assert sw.traces(1)[1]["dropped"]["beacon_timeout"] == 2 and sw.traces(1)[1]["neighbours"] == [0]
+    # renew_after_s 0: never
+    quiet = Swarm(_cfg(**{"runtime.renew_after_s": 0.0}), robots=(0, 1))
+    quiet.start()
+    quiet.world_step(0, pos)
+    quiet.timer(rt.first_round_timeout_s + 1)
+    quiet.world_step(1, pos)
+    quiet.timer(rt.round_timeout_s + 1)
+    assert 1 in quiet.commands(0) and not of(quiet.effects[0], rcore.RenewSubscriptions)
 
 
 # -- LPAC: exact GNN rounds, packet timeout ------------------------------------------------------------
@@ -483,9 +500,12 @@ def test_a_lost_delayed_packet_times_out_and_the_robot_acts_without_that_link():
 
 
 # -- joining, revival, real time -------------------------------------------------------------------------
-def test_an_unmatched_gnn_link_after_step_0_is_renewed_every_round_timeout_while_it_waits():
+def test_an_unmatched_gnn_link_after_step_0_is_renewed_while_it_waits():
     cut = {"on": False}
-    cfg, _, sw = _lpac_at_step_0(drop=lambda src, dst: cut["on"] and (src, dst) == (1, 0))
+    cfg = _cfg(**{"runtime.renew_after_s": 2.0})
+    sw = Swarm(cfg, "lpac", _policy(cfg), drop=lambda src, dst: cut["on"] and (src, dst) == (1, 0))
+    sw.start()
+    sw.world_step(0, START)
     assert 0 in sw.commands(0) and not of(sw.effects[0], rcore.RenewSubscriptions)
     cut["on"] = True                                  # step 1: robot 0's reader of /robot_1/gnn lost its match
     v = np.array([sw.commands(i)[0] for i in range(N)])
@@ -493,11 +513,11 @@ def test_an_unmatched_gnn_link_after_step_0_is_renewed_every_round_timeout_while
     c0 = sw.cores[0]
     assert c0.phase is rcore.Phase.GNN and 1 not in sw.commands(0)
     unmatched = rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 0})
-    for k in range(2):
-        sw.timer(cfg.runtime.round_timeout_s + 0.01, unmatched)
+    for k, dt in enumerate((2.1, 4.0)):               # renewals at 2 s and 6 s of the round's wait
+        sw.timer(dt, unmatched)
         assert of(sw.effects[0], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(peers=frozenset({1}))] * (k + 1)
         assert c0.exchange.layer == 0 and c0.exchange.hop == 0     # still waiting (discovery's long timeout)
-    sw.timer(cfg.runtime.round_timeout_s + 0.01, rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 1}))
+    sw.timer(cfg.runtime.packet_timeout_s, rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 1}))
     assert len(of(sw.effects[0], rcore.RenewSubscriptions)) == 2    # matched: no renewal, the packet timeout
     assert {e.peers for e in of(sw.effects[1], rcore.RenewSubscriptions)} == {frozenset({0})}  # 1 waits on 0
     assert not of(sw.effects[2], rcore.RenewSubscriptions)          # isolated robot 2 waits for nobody
