@@ -468,9 +468,12 @@ class RobotCore:
             heard = self.beacons.get(self.cur, {})
             missing = [j for j in self._expected_beacons(self.cur) if j not in heard]
             if not first and missing and self._renew_due(now, self.phase_t0):
-                tick = self.ticks[self.cur]
-                where = dict(zip(tick.live, tick.cells)) if self.grid is not None else {}
-                cells = frozenset(where.get(j) for j in missing) & (self.beacon_cells if self.grid else {None})
+                if self.grid is None:
+                    cells = frozenset({None})                                   # the one beacon topic
+                else:
+                    tick = self.ticks[self.cur]
+                    where = dict(zip(tick.live, tick.cells))
+                    cells = frozenset(where[j] for j in missing) & self.beacon_cells
                 self._renew(RenewSubscriptions(cells=cells), f"no beacon from robots {missing}")
             if now - self.phase_t0 > limit:
                 self._fx.append(Log("error", f"step {self.cur}: no beacon from robots {missing} within {limit} s; "

@@ -193,7 +193,7 @@ class RobotNode(Node):
                 sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]), sender_y_m=float(pkt.position[1]),
                 features=pkt.features))
             return
-        m = GnnPacket(run_id=self.core.run_id, sender=rc.ns(self.id), step=pkt.step, mode=pkt.mode, layer=pkt.layer,
+        m = GnnPacket(run_id=self.core.run_id, sender=self.ns, step=pkt.step, mode=pkt.mode, layer=pkt.layer,
                       hop=pkt.hop, sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]),
                       sender_y_m=float(pkt.position[1]))
         m.features = array.array("f", np.ascontiguousarray(pkt.features, np.float32).tobytes())

@@ -265,12 +265,13 @@ def main():
                      f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | "
                      f"{r['cpu_busy']:.0%} | "
                      f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} |")
-    if len(paths) > 1:
-        lines += ["", path_comparison(rows, sizes)[0]]
+    comparison = path_comparison(rows, sizes) if len(paths) > 1 else None
+    if comparison:
+        lines += ["", comparison[0]]
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    if len(paths) > 1:
-        print(f"gnn={args.gnn} repeats={repeats} " + path_comparison(rows, sizes)[1])
+    if comparison:
+        print(f"gnn={args.gnn} repeats={repeats} " + comparison[1])
         return
     print(f"gnn={args.gnn} " + " ".join(
         f"steps_per_s_{r['robots']}_{r['label']}={r['steps_per_s']:.2f} "

@@ -13,6 +13,7 @@ acknowledged what it published, so the bag recorder, stopped after every other n
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import signal
 import sys
@@ -139,11 +140,11 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
                 # finished or failed, or every STOP_POLL_S to look at the stop flag.
                 from rclpy.task import Future
                 node.spin_done = Future()
-                while not stop and not _ended(node):
-                    executor.spin_until_future_complete(node.spin_done, timeout_sec=STOP_POLL_S)
+                spin = functools.partial(executor.spin_until_future_complete, node.spin_done)
             else:
-                while not stop and not _ended(node):
-                    executor.spin_once(timeout_sec=STOP_POLL_S)
+                spin = executor.spin_once
+            while not stop and not _ended(node):
+                spin(timeout_sec=STOP_POLL_S)
         finally:
             if prof is not None:
                 prof.disable()
@@ -254,10 +255,10 @@ def guard(node, fn):
             if getattr(node, "fatal", None) is None:
                 node.fatal = exc
         finally:
-            done = getattr(node, "spin_done", None)
-            if done is not None and not done.done() and (getattr(node, "finished", False)
-                                                         or getattr(node, "fatal", None) is not None):
-                done.set_result(True)
+            if getattr(node, "finished", False) or getattr(node, "fatal", None) is not None:
+                done = getattr(node, "spin_done", None)
+                if done is not None and not done.done():
+                    done.set_result(True)
     return wrapped
 
 

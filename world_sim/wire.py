@@ -12,8 +12,9 @@ bytes; float32[] is a uint32 count, then the floats.
 
 ``decode_gnn_packet`` takes bytes from the bus: anything malformed (truncated, a length past the end,
 a string without its NUL or not UTF-8, an unknown encapsulation, trailing bytes) raises
-``MalformedPacket`` and is never read past its end.  ``encode_gnn_packet`` returns exactly what
-``rclpy.serialization.serialize_message`` gives for the same GnnPacket (tests/test_wire.py).
+``MalformedPacket`` and is never read past its end.  ``encode_gnn_packet`` gives bytes of the same
+length as ``rclpy.serialization.serialize_message`` that deserialise to the same GnnPacket (its
+padding is zeros, rclpy's is left uninitialised; tests/test_wire.py).
 """
 from __future__ import annotations
 
