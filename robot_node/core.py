@@ -145,17 +145,18 @@ class Discovery:
     gnn: dict = field(default_factory=dict)
 
 
-def _bounded_put(buffer: dict, step: int, value, cap: int) -> bool:
+def _bounded_put(buffer: dict, step: int, value, cap: int) -> int | None:
     """Store ``buffer[step] = value`` keeping at most ``cap`` steps: the farthest-ahead step goes
-    (``step`` itself when it is the farthest).  False when a step was dropped."""
+    (``step`` itself when it is the farthest).  Returns the step dropped, None if none was."""
     if step in buffer or len(buffer) < cap:
         buffer[step] = value
-        return True
+        return None
     far = max(buffer)
     if step < far:
         del buffer[far]
         buffer[step] = value
-    return False
+        return far
+    return step
 
 
 class RobotCore:
@@ -203,12 +204,14 @@ class RobotCore:
         # Inputs of the step pipeline, keyed by step (bounded, pruned as steps finish).
         self.ticks: dict[int, bv.Tick] = {}
         self.newest_tick: int | None = None
+        self.lost_ticks: set[int] = set()   # steps whose tick this robot dropped itself (buffer full)
         self.poses: dict[int, np.ndarray] = {}
         self.latest_pose: np.ndarray | None = None
         self.obs_steps: dict[int, bool] = {}
         self.dual_updates: dict[int, tuple[int, np.ndarray]] = {}
         self.beacons: dict[int, dict[int, np.ndarray]] = {}
         self.gnn_buffer: dict[int, dict[tuple, Packet]] = {}
+        self.codecs: dict[int, wire.PacketCodec] = {}     # peer -> the decoder of its packets' layout
         # Step state.
         self.ready = False
         self.phase = Phase.IDLE
@@ -267,10 +270,15 @@ class RobotCore:
         for buffer in (self.beacons, self.ticks, self.poses, self.obs_steps):
             for old in [s for s in buffer if s < below]:
                 del buffer[old]
+        if self.lost_ticks:
+            self.lost_ticks = {s for s in self.lost_ticks if s >= below}
 
     def _store(self, source: str, buffer: dict, step: int, value) -> None:
         self._prune(self.last_done + 1)
-        if not _bounded_put(buffer, step, value, BUFFER_STEPS):
+        lost = _bounded_put(buffer, step, value, BUFFER_STEPS)
+        if lost is not None:
+            if buffer is self.ticks:
+                self.lost_ticks.add(lost)
             self._reject(source, bv.Rejection("buffer_full", f"step {step}: {BUFFER_STEPS} steps already "
                                                              f"buffered ahead; the farthest dropped"))
 
@@ -399,8 +407,11 @@ class RobotCore:
             self._reject(src, bv.Rejection("no_gnn", "a GNN packet for a dcvt robot"))
             return self._done()
         if isinstance(msg, bytes):          # runtime.packet_path lean: the packet as CDR
+            codec = self.codecs.get(peer)
+            if codec is None:
+                codec = self.codecs[peer] = wire.PacketCodec(wire.FRAME_ID, src)
             try:
-                msg = wire.decode_gnn_packet(msg)
+                msg = codec.decode(msg)
             except wire.MalformedPacket as exc:
                 self._reject(src, bv.Rejection("malformed_cdr", str(exc)))
                 return self._done()
@@ -578,6 +589,9 @@ class RobotCore:
             return
         if self.lockstep:
             step = self.last_done + 1
+            if step not in self.ticks and step in self.lost_ticks:
+                self._skip_lost_ticks(step)
+                step = self.last_done + 1
         else:
             # Real time: the newest state whose tick and pose are both in.
             ready = [s for s in self.ticks if s > self.last_done and self._startable(s)]
@@ -616,6 +630,20 @@ class RobotCore:
                 self._fx.append(BeaconCells(block))
         self.io["beacons_out"] += 1
         self._fx.append(PublishBeacon(step, self.pos.copy(), cell))
+
+    def _skip_lost_ticks(self, step: int) -> None:
+        """Go past the steps from ``step`` on whose ticks this robot dropped (its buffer was full: a
+        restarted robot buffers ticks while it is still starting).  A lockstep tick comes once, so
+        waiting for them would stall the robot for the rest of the episode; world_sim has marked it
+        dead there or will, and takes it back when it announces readiness."""
+        first = step
+        while step not in self.ticks and step in self.lost_ticks:
+            self.lost_ticks.discard(step)
+            step += 1
+        self.dropped["lost_steps"] += step - first
+        self.last_done = step - 1
+        self._fx.append(Log("warning", f"steps {first}..{step - 1}: their ticks were dropped here (buffer full); "
+                                       f"going on at step {step}"))
 
     def _expected_beacons(self, step: int) -> list[int]:
         """Whose beacon this step waits for: the live robots in its block of cells (or all of them)."""

@@ -75,13 +75,20 @@ class Packet:
     mode: int = MODE_EXACT
 
 
+def _squared_distance(p, q) -> float:
+    """((p - q) ** 2).sum() in float64 as comm_adjacency forms it (the same two products and one sum),
+    on Python floats: cheaper than numpy for one pair."""
+    dx, dy = float(p[0]) - float(q[0]), float(p[1]) - float(q[1])
+    return dx * dx + dy * dy
+
+
 def _from_a_neighbour(ex, pkt: Packet) -> bool:
     """This step's packet from a neighbour within the exact radius (by its position); else counted."""
     if pkt.step != ex.step:
         ex.dropped["wrong_step"] += 1
     elif pkt.sender not in ex._nbset:
         ex.dropped["not_neighbour"] += 1
-    elif float(((np.asarray(pkt.position, np.float64) - ex.position) ** 2).sum()) > ex.comm_radius_m * ex.comm_radius_m:
+    elif _squared_distance(pkt.position, ex.position) > ex.comm_radius_m * ex.comm_radius_m:
         ex.dropped["out_of_range"] += 1
     else:
         return True
@@ -126,8 +133,10 @@ class GnnExchange:
         self.position = np.asarray(self.position, np.float64)
         self.x0 = self.x0.detach().to(torch.float32).reshape(-1)
         self._hops = [self.x0]
-        self.num_layers = len(self.net.gnn)
-        self.widths = [self.net.gnn[0].taps[0].in_features] + [g.taps[0].out_features for g in self.net.gnn]
+        self._layers = list(self.net.gnn)              # indexed per packet: a list, not the ModuleList
+        self._layer_hops = [g.hops for g in self._layers]
+        self.num_layers = len(self._layers)
+        self.widths = [self._layers[0].taps[0].in_features] + [g.taps[0].out_features for g in self._layers]
 
     @property
     def done(self) -> bool:
@@ -155,29 +164,29 @@ class GnnExchange:
     def _advance(self) -> list[Packet]:
         """Complete every round whose packets are all in; return the packets now due (one per round)."""
         out = []
-        with torch.no_grad():
-            while not self.done:
-                key = (self.layer, self.hop)
-                if key not in self._sent_rounds:
-                    self._sent_rounds.add(key)
-                    if self.degree:                 # nobody in range: nobody to send to
-                        out.append(self._packet())
-                box = self._inbox.get(key, {})
-                if key not in self._skipped and any(j not in box for j in self.neighbours if j not in self.silent):
-                    break
-                # ascending sender, as staged_forward; a silent neighbour's packet is not used even if it came
-                received = [box[j] for j in self.neighbours if j in box and j not in self.silent]
-                for j in self.neighbours:
-                    if j in box and j not in self.silent:
-                        self._missed_in_a_row[j] = 0
-                    else:
-                        self.missing_links[j] += 1
-                self._inbox.pop(key, None)
-                self.used += len(received)
+        while self.layer < self.num_layers:
+            key = (self.layer, self.hop)
+            if key not in self._sent_rounds:
+                self._sent_rounds.add(key)
+                if self.degree:                 # nobody in range: nobody to send to
+                    out.append(self._packet())
+            box = self._inbox.get(key, {})
+            if key not in self._skipped and any(j not in box for j in self.neighbours if j not in self.silent):
+                break
+            # ascending sender, as staged_forward; a silent neighbour's packet is not used even if it came
+            received = [box[j] for j in self.neighbours if j in box and j not in self.silent]
+            for j in self.neighbours:
+                if j in box and j not in self.silent:
+                    self._missed_in_a_row[j] = 0
+                else:
+                    self.missing_links[j] += 1
+            self._inbox.pop(key, None)
+            self.used += len(received)
+            with torch.no_grad():                 # entered per completed round, not per packet
                 self._hops.append(neighbour_sum(self._hops[0], self.degree, received))
                 self.hop += 1
-                if self.hop == self.net.gnn[self.layer].hops:
-                    self._hops = [torch.relu(self.net.gnn[self.layer].combine(self._hops))]
+                if self.hop == self._layer_hops[self.layer]:
+                    self._hops = [torch.relu(self._layers[self.layer].combine(self._hops))]
                     self.layer += 1
                     self.hop = 0
         return out
@@ -186,7 +195,7 @@ class GnnExchange:
         """Take one packet (dropped and counted unless it is a valid in-range round value)."""
         if not _from_a_neighbour(self, pkt):
             return []
-        if not 0 <= pkt.layer < self.num_layers or not 0 <= pkt.hop < self.net.gnn[pkt.layer].hops:
+        if not 0 <= pkt.layer < self.num_layers or not 0 <= pkt.hop < self._layer_hops[pkt.layer]:
             self.dropped["bad_round"] += 1
             return []
         feats = np.asarray(pkt.features, np.float32).reshape(-1)

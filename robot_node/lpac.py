@@ -98,8 +98,9 @@ class GraphFilter(nn.Module):
         return len(self.taps) - 1
 
     def combine(self, hop_values: list[torch.Tensor]) -> torch.Tensor:
-        """Z from the hop values [X, SX, S^2 X, ...] (what a robot holds after K rounds)."""
-        return sum(tap(y) for tap, y in zip(self.taps, hop_values))
+        """Z from the hop values [X, SX, S^2 X, ...] (what a robot holds after K rounds).  F.linear is
+        what each tap's forward calls, without the module call's overhead (a robot combines per layer)."""
+        return sum(F.linear(y, tap.weight, tap.bias) for tap, y in zip(self.taps, hop_values))
 
     def forward(self, x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
         hop_values = [x]
@@ -216,11 +217,15 @@ def unpack_delayed(net: LpacNet, features: np.ndarray) -> list[torch.Tensor]:
 
 
 def neighbour_sum(like: torch.Tensor, own_degree: int, received: list[tuple[torch.Tensor, int]]) -> torch.Tensor:
-    """One hop at one robot: sum_j y_j / sqrt(deg_i deg_j) over the packets it received."""
-    out = torch.zeros_like(like)
+    """One hop at one robot: sum_j y_j / sqrt(deg_i deg_j) over the packets it received, in their order.
+
+    Inference only (a tensor that requires grad raises).  In float32 numpy, term by term from zero: the
+    same IEEE operations as float32 torch (tests/test_lpac.py checks the bits), with less dispatch
+    overhead per operation; a robot runs it once per GNN round."""
+    out = np.zeros(like.shape, np.float32)
     for y, d in received:
-        out = out + y / float(np.sqrt(own_degree * d))
-    return out
+        out += y.numpy() / np.float32(np.sqrt(own_degree * d))
+    return torch.from_numpy(out)
 
 
 def flush_subnormal(net: nn.Module) -> int:

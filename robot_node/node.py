@@ -30,7 +30,7 @@ from coverage_interfaces.msg import (Beacon, DualWeights, FieldObservation, GnnP
                                      WorldInfo)
 from world_sim import ros_common as rc
 from world_sim.lockstep import stamp_of_step
-from world_sim.wire import encode_gnn_packet
+from world_sim.wire import FRAME_ID, PacketCodec
 
 from . import core as rcore
 
@@ -54,6 +54,7 @@ class RobotNode(Node):
                              f"namespace ({robot})")
         self.cfg, self.id, self.ns = cfg, robot, rc.ns(robot)
         self.lean = cfg.runtime.packet_path == "lean"
+        self.codec = PacketCodec(FRAME_ID, self.ns)          # lean: this robot's packets, serialised
         policy = None
         if opts["controller"] == "lpac":
             import torch
@@ -187,17 +188,15 @@ class RobotNode(Node):
     def _publish_packet(self, pkt) -> None:
         if self.lean:       # the same GnnPacket on the wire, serialised without the message classes
             sec, nanosec = stamp_of_step(pkt.step, self.cfg.dynamics.dt_s)
-            self.pub_gnn.publish(encode_gnn_packet(
-                stamp_sec=sec, stamp_nanosec=nanosec, frame_id="world", run_id=self.core.run_id,
-                sender=self.ns, step=pkt.step, mode=pkt.mode, layer=pkt.layer, hop=pkt.hop,
-                sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]), sender_y_m=float(pkt.position[1]),
-                features=pkt.features))
+            self.pub_gnn.publish(self.codec.encode(sec, nanosec, self.core.run_id, pkt.step, pkt.mode, pkt.layer,
+                                                   pkt.hop, pkt.degree, float(pkt.position[0]),
+                                                   float(pkt.position[1]), pkt.features))
             return
         m = GnnPacket(run_id=self.core.run_id, sender=self.ns, step=pkt.step, mode=pkt.mode, layer=pkt.layer,
                       hop=pkt.hop, sender_degree=pkt.degree, sender_x_m=float(pkt.position[0]),
                       sender_y_m=float(pkt.position[1]))
         m.features = array.array("f", np.ascontiguousarray(pkt.features, np.float32).tobytes())
-        self._stamp(m.header, pkt.step, "world")
+        self._stamp(m.header, pkt.step, FRAME_ID)
         self.pub_gnn.publish(m)
 
     def _publish_command(self, step: int, v: np.ndarray) -> None:

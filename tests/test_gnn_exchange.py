@@ -241,3 +241,19 @@ def test_delayed_exchange_checks_packets_and_gives_up():
     assert e.receive(Packet(1, 4, 0, 0, 1, near, good, MODE_DELAYED)) == [] and e.missing() == [2]
     e.give_up_round()
     assert e.done and e.used == 1 and e.missing_links == {2: 1}
+
+
+def test_the_packet_range_test_is_comm_adjacencys_on_and_near_the_border():
+    """A packet's sender is in range exactly when comm_adjacency says so, also at d = r_c to the last bit."""
+    from robot_node.gnn_exchange import _squared_distance
+    rng = np.random.default_rng(8)
+    r = 96.0
+    for _ in range(4000):
+        p = rng.uniform(0, 1024, 2)
+        angle = rng.uniform(0, 2 * np.pi)
+        q = p + r * np.array([np.cos(angle), np.sin(angle)]) * (1 + rng.choice([-1, 0, 1]) * 1e-16)
+        if rng.random() < 0.3:
+            q = p + np.array([r, 0.0]) * rng.choice([1.0, -1.0])    # exactly on the border
+        adjacent = bool(comm_adjacency(np.array([q, p]), r)[0, 1])
+        assert (_squared_distance(q, p) <= r * r) == adjacent
+        assert (_squared_distance(p, q) <= r * r) == adjacent

@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 import torch
 
-from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step, pack_delayed,
-                             retain_freed_memory, shift_operator, staged_forward, unpack_delayed, widen_to)
+from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step, neighbour_sum,
+                             pack_delayed, retain_freed_memory, shift_operator, staged_forward, unpack_delayed,
+                             widen_to)
 from robot_node.perception import (MapChannelCache, area_downsample, dihedral, neighbour_channels, num_channels,
                                    perception_input, swarm_inputs)
 from robot_node.registry import DEFAULT_MODEL
@@ -427,3 +428,24 @@ def test_eval_perception_folds_batchnorm_and_follows_weight_changes():
     loaded, unfolded = folded_and_unfolded()
     assert (loaded - changed).abs().max() > 1e-3
     torch.testing.assert_close(loaded, unfolded, atol=1e-5, rtol=1e-5)
+
+
+def test_neighbour_sum_has_the_bits_of_the_float32_torch_sum_term_by_term():
+    """sum_j y_j / sqrt(deg_i deg_j) from zero in the packets' order, as float32 torch computes it (the
+    numpy form is what the robots run; the batched network is only equal to float rounding)."""
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        w, k = int(rng.choice([1, 2, 5, 32, 512])), int(rng.integers(0, 12))
+        scale = 10.0 ** rng.uniform(-40, 38)
+        received = [(torch.from_numpy((rng.standard_normal(w) * scale).astype(np.float32)), int(rng.integers(1, 200)))
+                    for _ in range(k)]
+        own = int(rng.integers(1, 200))
+        like = torch.ones(w)
+        reference = torch.zeros_like(like)
+        for y, d in received:
+            reference = reference + y / float(np.sqrt(own * d))
+        got = neighbour_sum(like, own, received)
+        assert got.dtype == torch.float32 and got.shape == like.shape
+        assert np.array_equal(got.numpy().view(np.uint32), reference.numpy().view(np.uint32)), (w, k, own)
+    with pytest.raises(RuntimeError):                    # inference only: no silent detach
+        neighbour_sum(torch.ones(3), 1, [(torch.ones(3, requires_grad=True), 1)])

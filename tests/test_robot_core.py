@@ -540,6 +540,36 @@ def test_a_robot_started_mid_episode_joins_at_the_current_step_with_empty_maps()
     assert rec["map_seen_px"] == cfg.sensing.sensor_window_px ** 2 and rec["neighbours"] == []
 
 
+def test_a_restarted_robot_goes_past_the_ticks_it_dropped_while_it_was_starting():
+    """A restarted robot hears ticks before it is ready; past BUFFER_STEPS it drops the newest.  A
+    lockstep tick comes once, so it goes on at the first step it holds, counted as lost_steps.  It used to
+    wait for step 25 for the rest of the episode: test_restarted_robot_rejoins_with_fresh_maps
+    [marked_dead_first] failed that way, its restarted robot stuck at the first tick it had dropped."""
+    cfg = _cfg()
+    sw = Swarm(cfg, robots=(0,))
+    c = sw.cores[0]
+    sw.feed(0, "on_world_info", info_msg(cfg))
+    sw.feed(0, "on_weights", weights_msg(cfg, 2, sw.lambdas))
+    first, lost = 5, range(5 + rcore.BUFFER_STEPS, 5 + rcore.BUFFER_STEPS + 3)
+    for t in range(first, lost[-1] + 1):                         # marked dead: not live in these
+        sw.feed(0, "on_tick", tick_msg(t, live=(1, 2)))
+        sw.feed(0, "on_pose", pose_msg(cfg, t, START[0]))
+    assert c.joined_at == first and sorted(c.ticks) == list(range(first, lost[0]))
+    assert c.dropped["buffer_full"] == 2 * len(lost) and c.lost_ticks == set(lost)
+    sw.deliver(0, c.on_timer(1.0, rcore.Discovery(1, 1, 1, 1, 1, 1)))     # ready now
+    back = lost[-1] + 1                                          # world_sim takes it back here
+    sw.feed(0, "on_tick", tick_msg(back, live=(0,)))
+    sw.feed(0, "on_pose", pose_msg(cfg, back, START[0]))
+    sw.feed(0, "on_observation", obs_msg(cfg, sw.fields, 0, back, START[0])[0])
+    assert list(sw.commands(0)) == [back]
+    assert c.dropped["lost_steps"] == len(lost) and not c.lost_ticks
+    assert sum("ticks were dropped here" in e.text for e in of(sw.effects[0], rcore.Log)) == 1
+    sw.feed(0, "on_tick", tick_msg(back + 1, live=(0,)))        # and steps on as before
+    sw.feed(0, "on_pose", pose_msg(cfg, back + 1, START[0]))
+    sw.feed(0, "on_observation", obs_msg(cfg, sw.fields, 0, back + 1, START[0])[0])
+    assert list(sw.commands(0)) == [back, back + 1]
+
+
 def test_marked_dead_robot_announces_ready_again_rate_limited():
     cfg = _cfg()
     sw = Swarm(cfg, robots=(0,))

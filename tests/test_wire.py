@@ -7,7 +7,7 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
 from coverage_interfaces.msg import GnnPacket
-from world_sim.wire import MalformedPacket, decode_gnn_packet, encode_gnn_packet
+from world_sim.wire import MalformedPacket, PacketCodec, decode_gnn_packet, encode_gnn_packet
 
 
 def _fields(rng, i):
@@ -111,3 +111,46 @@ def test_random_bit_flips_decode_or_raise_malformed():
             decode_gnn_packet(bytes(bad))
         except MalformedPacket:
             pass
+
+
+# -- PacketCodec: one sender's layout, one struct call ---------------------------------------------------
+def _outcome(decode, buf):
+    """The decoded fields (repr: a flipped bit can make a NaN), or the MalformedPacket message."""
+    try:
+        p = decode(buf)
+    except MalformedPacket as exc:
+        return ("malformed", str(exc))
+    return tuple(getattr(p, k).tobytes() if k == "features" else (type(getattr(p, k)), repr(getattr(p, k)))
+                 for k in p.__slots__)
+
+
+def test_the_codec_writes_the_general_encoders_bytes_for_its_sender():
+    rng = np.random.default_rng(5)
+    for i in range(200):
+        f = _fields(rng, i)
+        codec = PacketCodec(f["frame_id"], f["sender"])
+        ours = codec.encode(f["stamp_sec"], f["stamp_nanosec"], f["run_id"], f["step"], f["mode"], f["layer"],
+                            f["hop"], f["sender_degree"], f["sender_x_m"], f["sender_y_m"], f["features"])
+        assert ours == encode_gnn_packet(**f)
+        _same(codec.decode(ours), f)
+        _same(codec.decode(serialize_message(_typed(f))), f)          # rclpy's padding is not read
+
+
+def test_the_codec_accepts_and_rejects_exactly_what_the_general_decoder_does():
+    """Every truncation, trailing bytes, 3000 random bit flips, other senders and frames, big endian:
+    the codec's fast layout either gives the general decoder's fields or hands the bytes to it."""
+    rng = np.random.default_rng(6)
+    f = dict(_fields(rng, 0), frame_id="world", sender="robot_12", features=rng.standard_normal(9).astype(np.float32))
+    codec = PacketCodec("world", "robot_12")
+    good = encode_gnn_packet(**f)
+    cases = [good[:cut] for cut in range(len(good))] + [good + b"\x00" * 4, encode_gnn_packet(**f, order=">")]
+    cases += [encode_gnn_packet(**dict(f, sender=s, frame_id=w)) for s in ("robot_1", "robot_123", "robot_13")
+              for w in ("world", "", "worlds")]
+    for _ in range(3000):
+        bad = bytearray(good)
+        for k in rng.integers(0, len(bad), size=int(rng.integers(1, 4))):
+            bad[k] ^= 1 << int(rng.integers(0, 8))
+        cases.append(bytes(bad))
+    for buf in cases:
+        assert _outcome(codec.decode, buf) == _outcome(decode_gnn_packet, buf)
+    assert sum(_outcome(codec.decode, b)[0] == "malformed" for b in cases) > len(good)   # the test bites

@@ -120,7 +120,10 @@ def _run(msg, rules: BusRules) -> Rejection | None:
 
 
 def _finite(*values) -> bool:
-    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+    for v in values:         # a loop, not all(generator): this runs for every packet and beacon
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            return False
+    return True
 
 
 def check_position(x, y, rules: BusRules, what: str) -> np.ndarray | Rejection:

@@ -15,6 +15,12 @@ a string without its NUL or not UTF-8, an unknown encapsulation, trailing bytes)
 ``MalformedPacket`` and is never read past its end.  ``encode_gnn_packet`` gives bytes of the same
 length as ``rclpy.serialization.serialize_message`` that deserialise to the same GnnPacket (its
 padding is zeros, rclpy's is left uninitialised; tests/test_wire.py).
+
+``PacketCodec`` does both for one sender's packets (its frame_id and sender strings known, so every
+field sits at a fixed offset) with one precompiled struct: a robot handles ~75 packets per step, and
+the general parser's dozen struct calls per packet showed in its profile.  Its ``decode`` hands any
+packet that does not fit that layout to ``decode_gnn_packet``, so it accepts and rejects exactly
+what that does; its ``encode`` writes the bytes ``encode_gnn_packet`` writes.
 """
 from __future__ import annotations
 
@@ -24,6 +30,7 @@ import numpy as np
 
 _HEADER_LE, _HEADER_BE = b"\x00\x01\x00\x00", b"\x00\x00\x00\x00"
 _ORIGIN = 4                          # CDR alignment counts from the end of the encapsulation header
+FRAME_ID = "world"                   # the header frame robot_node stamps its GNN packets with
 
 
 class MalformedPacket(ValueError):
@@ -35,9 +42,12 @@ class WirePacket:
     __slots__ = ("stamp_sec", "stamp_nanosec", "frame_id", "run_id", "sender", "step", "mode", "layer", "hop",
                  "sender_degree", "sender_x_m", "sender_y_m", "features")
 
-    def __init__(self, **fields):
-        for k, v in fields.items():
-            setattr(self, k, v)
+    def __init__(self, stamp_sec, stamp_nanosec, frame_id, run_id, sender, step, mode, layer, hop, sender_degree,
+                 sender_x_m, sender_y_m, features):
+        self.stamp_sec, self.stamp_nanosec, self.frame_id, self.run_id = stamp_sec, stamp_nanosec, frame_id, run_id
+        self.sender, self.step, self.mode, self.layer, self.hop = sender, step, mode, layer, hop
+        self.sender_degree, self.sender_x_m, self.sender_y_m = sender_degree, sender_x_m, sender_y_m
+        self.features = features
 
 
 def _align(pos: int, n: int) -> int:
@@ -84,9 +94,7 @@ def decode_gnn_packet(buf) -> WirePacket:
     if len(buf) != pos + 4 * count:
         raise MalformedPacket(f"{count} features need {pos + 4 * count} bytes, the packet has {len(buf)}")
     feats = np.frombuffer(buf, np.dtype(order + "f4"), count, pos).astype(np.float32)
-    return WirePacket(stamp_sec=sec, stamp_nanosec=nanosec, frame_id=frame_id, run_id=run_id, sender=sender,
-                      step=step, mode=mode, layer=layer, hop=hop, sender_degree=degree, sender_x_m=x,
-                      sender_y_m=y, features=feats)
+    return WirePacket(sec, nanosec, frame_id, run_id, sender, step, mode, layer, hop, degree, x, y, feats)
 
 
 def _pad(out: bytearray, n: int) -> None:
@@ -125,3 +133,55 @@ def encode_gnn_packet(*, stamp_sec: int, stamp_nanosec: int, frame_id: str, run_
     out += struct.pack(order + "I", f.size)
     out += f.tobytes()
     return bytes(out)
+
+
+class PacketCodec:
+    """GnnPackets with this frame_id and sender, little endian: every field at a fixed offset.
+
+    One struct covers everything before the features: the encapsulation, stamp, both strings (length
+    and bytes with the NUL), run id, step, mode, layer, hop, degree, position and the feature count,
+    with the alignment padding as pad bytes (written as zeros, skipped when read, as above).
+    """
+
+    def __init__(self, frame_id: str, sender: str):
+        self.frame_id, self.sender = frame_id, sender
+        self._frame, self._sender = frame_id.encode("utf-8") + b"\x00", sender.encode("utf-8") + b"\x00"
+        fmt, pos = ["<2s2xiI"], 12
+
+        def put(code: str, size: int, align: int) -> None:
+            nonlocal pos
+            pad = _align(pos, align) - pos
+            fmt.append(f"{pad}x{code}" if pad else code)
+            pos += pad + size
+
+        put(f"I{len(self._frame)}s", 4 + len(self._frame), 4)
+        put("Q", 8, 8)
+        put(f"I{len(self._sender)}s", 4 + len(self._sender), 4)
+        put("IBBB", 7, 4)
+        put("H", 2, 2)
+        put("dd", 16, 8)
+        put("I", 4, 4)
+        self._struct = struct.Struct("".join(fmt))
+        self._prefix = _HEADER_LE[:2]
+
+    def decode(self, buf) -> WirePacket:
+        """``decode_gnn_packet(buf)``, in one struct call when the packet has this layout."""
+        s = self._struct
+        if len(buf) >= s.size:
+            (head, sec, nanosec, n_frame, frame, run_id, n_sender, sender, step, mode, layer, hop, degree, x, y,
+             count) = s.unpack_from(buf)
+            if head == self._prefix and frame == self._frame and sender == self._sender \
+                    and n_frame == len(frame) and n_sender == len(sender) and len(buf) == s.size + 4 * count:
+                # read-only view of the bytes (the consumers copy what they keep)
+                feats = np.frombuffer(buf, np.dtype("<f4"), count, s.size).astype(np.float32, copy=False)
+                return WirePacket(sec, nanosec, self.frame_id, run_id, self.sender, step, mode, layer, hop, degree,
+                                  x, y, feats)
+        return decode_gnn_packet(buf)
+
+    def encode(self, stamp_sec: int, stamp_nanosec: int, run_id: int, step: int, mode: int, layer: int, hop: int,
+               sender_degree: int, sender_x_m: float, sender_y_m: float, features: np.ndarray) -> bytes:
+        """``encode_gnn_packet`` with this frame_id and sender, byte for byte."""
+        f = np.ascontiguousarray(features, np.dtype("<f4")).reshape(-1)
+        return self._struct.pack(self._prefix, stamp_sec, stamp_nanosec, len(self._frame), self._frame, run_id,
+                                 len(self._sender), self._sender, step, mode, layer, hop, sender_degree,
+                                 sender_x_m, sender_y_m, f.size) + f.tobytes()
