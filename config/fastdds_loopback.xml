@@ -24,6 +24,13 @@
     goes on with the capped size). With the default 208 KB, the bag recorder lost 1-5 of a 4-robot
     run's ~70 KB observations to dropped fragments, and 2 of 4 starts of 128 robots on 2 cores froze
     in discovery for ~280 s; with 4 MiB, none of either (docs/ros_stack.md, "Receive buffers").
+  - data writers: no heartbeat piggyback. A reliable writer whose KEEP_LAST history is full (every
+    one after its first `depth` samples) adds a HEARTBEAT to each DATA, and every reader answers with
+    an ACKNACK: on an 8-robot LPAC run 0.89 heartbeats and 0.46 acknacks per DATA, 27% of all
+    datagrams. Without it the writers send their periodic heartbeat (every 3 s, Fast DDS's default),
+    and a lost sample is repaired within that period instead of at the next write. 32 robots, exact
+    LPAC: the DDS threads' CPU per robot-step fell from 7.1-9.8 to 4.0-4.8 ms (docs/ros_stack.md,
+    "Heartbeats"); a 0.5 s period gave most of that back (6.4 and 7.4 ms, two runs).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -76,5 +83,11 @@
         </defaultUnicastLocatorList>
       </rtps>
     </participant>
+
+    <data_writer profile_name="coverage_loopback_writer" is_default_profile="true">
+      <qos>
+        <disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>
+      </qos>
+    </data_writer>
   </profiles>
 </dds>

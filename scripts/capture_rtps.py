@@ -5,7 +5,8 @@
 
 Every RTPS message starts with the 4 bytes "RTPS" right after the UDP header, so this counts DDS traffic
 whatever the ports or domain.  The tests use it to show that the repo's Fast DDS profile keeps every
-packet on loopback.  Last line: key=value counts per interface.
+packet on loopback, and that its writers send no heartbeat with each sample (``submessages``: the RTPS
+submessage kinds counted per interface, printed with --kinds).  Last line: key=value counts per interface.
 """
 from __future__ import annotations
 
@@ -19,6 +20,10 @@ import time
 from collections import Counter
 
 ETH_P_ALL = 0x0003
+# RTPS 2.x submessage ids (the spec's table 8.13)
+SUBMESSAGES = {0x01: "PAD", 0x06: "ACKNACK", 0x07: "HEARTBEAT", 0x08: "GAP", 0x09: "INFO_TS", 0x0C: "INFO_SRC",
+               0x0D: "INFO_REPLY_IP4", 0x0E: "INFO_DST", 0x0F: "INFO_REPLY", 0x12: "NACK_FRAG",
+               0x13: "HEARTBEAT_FRAG", 0x15: "DATA", 0x16: "DATA_FRAG"}
 
 
 def interfaces(include_loopback: bool = False) -> list[str]:
@@ -41,6 +46,20 @@ def _udp_payload(frame: bytes) -> bytes | None:
     return None
 
 
+def submessage_kinds(rtps: bytes) -> list[str]:
+    """The kinds of the submessages of one RTPS message (after its 20-byte header), in order; a
+    truncated one ends the list.  Ids outside the table are named by their hex value."""
+    kinds, at = [], 20
+    while at + 4 <= len(rtps):
+        kind, flags = rtps[at], rtps[at + 1]
+        (length,) = struct.unpack_from("<H" if flags & 0x01 else ">H", rtps, at + 2)
+        kinds.append(SUBMESSAGES.get(kind, hex(kind)))
+        if length == 0:          # "up to the end of the message"
+            break
+        at += 4 + length
+    return kinds
+
+
 class RtpsCapture:
     """Counts RTPS packets per interface in a background thread: ``start()``, then ``stop()`` -> counts."""
 
@@ -48,6 +67,7 @@ class RtpsCapture:
         self.ifaces = ifaces
         self.rtps: Counter = Counter()
         self.frames: Counter = Counter()
+        self.submessages: dict[str, Counter] = {name: Counter() for name in ifaces}
         self._stop = threading.Event()
         self._socks = []
         for name in ifaces:
@@ -78,6 +98,7 @@ class RtpsCapture:
                     payload = _udp_payload(frame)
                     if payload is not None and payload[:4] == b"RTPS":
                         self.rtps[name] += 1
+                        self.submessages[name].update(submessage_kinds(payload))
 
     def stop(self) -> dict:
         self._stop.set()
@@ -91,11 +112,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--iface", action="append", help="interface (repeatable); default: all but lo")
+    ap.add_argument("--kinds", action="store_true", help="also print the RTPS submessage kinds per interface")
     args = ap.parse_args()
     ifaces = args.iface or interfaces()
     cap = RtpsCapture(ifaces).start()
     time.sleep(args.seconds)
     counts = cap.stop()
+    if args.kinds:
+        for name in ifaces:
+            print(name, dict(cap.submessages[name].most_common()))
     print(" ".join(f"rtps_packets_{k}={v}" for k, v in counts.items()) +
           " " + " ".join(f"frames_{k}={cap.frames[k]}" for k in ifaces))
     return 0

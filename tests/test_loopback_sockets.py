@@ -350,3 +350,65 @@ def main(argv: list[str]) -> int:
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))
+
+
+# A reliable, transient-local KEEP_LAST 5 writer (the GNN packets' and beacons' QoS kind) publishing
+# 300 samples to a reader in another process; both exit by themselves.
+HEARTBEAT_PROBE = r"""
+import sys, time
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+role, n = sys.argv[1], 300
+rclpy.init()
+node = rclpy.create_node("heartbeat_" + role)
+# the writer's history fills after 5 samples; the reader keeps all (a slow reader drops none)
+qos = QoSProfile(depth=5 if role == "pub" else n, reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+deadline = time.monotonic() + 60
+if role == "pub":
+    pub = node.create_publisher(String, "/heartbeat_check", qos)
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    for i in range(n):
+        pub.publish(String(data="x" * 64))
+        time.sleep(0.002)
+    time.sleep(0.5)
+else:
+    got = []
+    node.create_subscription(String, "/heartbeat_check", got.append, qos)
+    while len(got) < n and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print("received", len(got), flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_writers_send_no_heartbeat_with_each_sample():
+    """The profile's data writers have heartbeat piggyback off: a reliable writer with a full KEEP_LAST
+    history otherwise adds a HEARTBEAT to every DATA and each reader answers with an ACKNACK (0.89 and
+    0.46 per DATA on an 8-robot run).  Counted on loopback with a raw capture."""
+    pytest.importorskip("rclpy")
+    from scripts.capture_rtps import RtpsCapture
+    try:
+        cap = RtpsCapture(["lo"]).start()
+    except PermissionError:
+        pytest.skip("raw packet capture needs CAP_NET_RAW")
+    procs = []
+    try:
+        with ros_env.free_domain_id() as domain:
+            env = ros_env.ros_environment(domain)
+            for role in ("sub", "pub"):
+                procs.append(subprocess.Popen([sys.executable, "-c", HEARTBEAT_PROBE, role], env=env,
+                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            outs = [p.communicate(timeout=120) for p in procs]
+    finally:
+        kinds = cap.stop() and cap.submessages["lo"]
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert "received 300" in outs[0][0], outs
+    assert kinds["DATA"] >= 300, kinds
+    assert kinds["HEARTBEAT"] < 0.1 * kinds["DATA"] and kinds["ACKNACK"] < 0.1 * kinds["DATA"], kinds
