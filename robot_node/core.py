@@ -590,8 +590,7 @@ class RobotCore:
         if self.lockstep:
             step = self.last_done + 1
             if step not in self.ticks and step in self.lost_ticks:
-                self._skip_lost_ticks(step)
-                step = self.last_done + 1
+                step = self._skip_lost_ticks(step)
         else:
             # Real time: the newest state whose tick and pose are both in.
             ready = [s for s in self.ticks if s > self.last_done and self._startable(s)]
@@ -631,11 +630,11 @@ class RobotCore:
         self.io["beacons_out"] += 1
         self._fx.append(PublishBeacon(step, self.pos.copy(), cell))
 
-    def _skip_lost_ticks(self, step: int) -> None:
+    def _skip_lost_ticks(self, step: int) -> int:
         """Go past the steps from ``step`` on whose ticks this robot dropped (its buffer was full: a
-        restarted robot buffers ticks while it is still starting).  A lockstep tick comes once, so
-        waiting for them would stall the robot for the rest of the episode; world_sim has marked it
-        dead there or will, and takes it back when it announces readiness."""
+        restarted robot buffers ticks while it is still starting); returns the next step.  A lockstep
+        tick comes once, so waiting for them would stall the robot for the rest of the episode;
+        world_sim has marked it dead there or will, and takes it back when it announces readiness."""
         first = step
         while step not in self.ticks and step in self.lost_ticks:
             self.lost_ticks.discard(step)
@@ -644,6 +643,7 @@ class RobotCore:
         self.last_done = step - 1
         self._fx.append(Log("warning", f"steps {first}..{step - 1}: their ticks were dropped here (buffer full); "
                                        f"going on at step {step}"))
+        return step
 
     def _expected_beacons(self, step: int) -> list[int]:
         """Whose beacon this step waits for: the live robots in its block of cells (or all of them)."""

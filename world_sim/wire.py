@@ -20,7 +20,7 @@ padding is zeros, rclpy's is left uninitialised; tests/test_wire.py).
 field sits at a fixed offset) with one precompiled struct: a robot handles ~75 packets per step, and
 the general parser's dozen struct calls per packet showed in its profile.  Its ``decode`` hands any
 packet that does not fit that layout to ``decode_gnn_packet``, so it accepts and rejects exactly
-what that does; its ``encode`` writes the bytes ``encode_gnn_packet`` writes.
+what that does; ``encode_gnn_packet`` is its ``encode``, with a codec made for the call.
 """
 from __future__ import annotations
 
@@ -97,56 +97,29 @@ def decode_gnn_packet(buf) -> WirePacket:
     return WirePacket(sec, nanosec, frame_id, run_id, sender, step, mode, layer, hop, degree, x, y, feats)
 
 
-def _pad(out: bytearray, n: int) -> None:
-    out += bytes((-(len(out) - _ORIGIN)) % n)
-
-
-def _put_string(out: bytearray, s: str, order: str) -> None:
-    raw = s.encode("utf-8")
-    _pad(out, 4)
-    out += struct.pack(order + "I", len(raw) + 1)
-    out += raw
-    out += b"\x00"
-
-
 def encode_gnn_packet(*, stamp_sec: int, stamp_nanosec: int, frame_id: str, run_id: int, sender: str, step: int,
                       mode: int, layer: int, hop: int, sender_degree: int, sender_x_m: float, sender_y_m: float,
                       features: np.ndarray, order: str = "<") -> bytes:
     """CDR of a GnnPacket, little endian (what serialize_message writes here) unless ``order`` is ">";
     the ranges are the .msg types' (struct.error outside them)."""
-    if order not in ("<", ">"):
-        raise ValueError(f"order must be '<' or '>', got {order!r}")
-    out = bytearray(_HEADER_LE if order == "<" else _HEADER_BE)
-    out += struct.pack(order + "iI", stamp_sec, stamp_nanosec)
-    _put_string(out, frame_id, order)
-    _pad(out, 8)
-    out += struct.pack(order + "Q", run_id)
-    _put_string(out, sender, order)
-    _pad(out, 4)
-    out += struct.pack(order + "IBBB", step, mode, layer, hop)
-    _pad(out, 2)
-    out += struct.pack(order + "H", sender_degree)
-    _pad(out, 8)
-    out += struct.pack(order + "dd", sender_x_m, sender_y_m)
-    f = np.ascontiguousarray(features, np.dtype(order + "f4")).reshape(-1)
-    _pad(out, 4)
-    out += struct.pack(order + "I", f.size)
-    out += f.tobytes()
-    return bytes(out)
+    return PacketCodec(frame_id, sender, order).encode(stamp_sec, stamp_nanosec, run_id, step, mode, layer, hop,
+                                                       sender_degree, sender_x_m, sender_y_m, features)
 
 
 class PacketCodec:
-    """GnnPackets with this frame_id and sender, little endian: every field at a fixed offset.
+    """GnnPackets with this frame_id and sender in this byte order: every field at a fixed offset.
 
     One struct covers everything before the features: the encapsulation, stamp, both strings (length
     and bytes with the NUL), run id, step, mode, layer, hop, degree, position and the feature count,
     with the alignment padding as pad bytes (written as zeros, skipped when read, as above).
     """
 
-    def __init__(self, frame_id: str, sender: str):
-        self.frame_id, self.sender = frame_id, sender
+    def __init__(self, frame_id: str, sender: str, order: str = "<"):
+        if order not in ("<", ">"):
+            raise ValueError(f"order must be '<' or '>', got {order!r}")
+        self.frame_id, self.sender, self._order = frame_id, sender, order
         self._frame, self._sender = frame_id.encode("utf-8") + b"\x00", sender.encode("utf-8") + b"\x00"
-        fmt, pos = ["<2s2xiI"], 12
+        fmt, pos = [order + "2s2xiI"], 12
 
         def put(code: str, size: int, align: int) -> None:
             nonlocal pos
@@ -162,7 +135,8 @@ class PacketCodec:
         put("dd", 16, 8)
         put("I", 4, 4)
         self._struct = struct.Struct("".join(fmt))
-        self._prefix = _HEADER_LE[:2]
+        self._prefix = (_HEADER_LE if order == "<" else _HEADER_BE)[:2]
+        self._features = np.dtype(order + "f4")
 
     def decode(self, buf) -> WirePacket:
         """``decode_gnn_packet(buf)``, in one struct call when the packet has this layout."""
@@ -173,15 +147,15 @@ class PacketCodec:
             if head == self._prefix and frame == self._frame and sender == self._sender \
                     and n_frame == len(frame) and n_sender == len(sender) and len(buf) == s.size + 4 * count:
                 # read-only view of the bytes (the consumers copy what they keep)
-                feats = np.frombuffer(buf, np.dtype("<f4"), count, s.size).astype(np.float32, copy=False)
+                feats = np.frombuffer(buf, self._features, count, s.size).astype(np.float32, copy=False)
                 return WirePacket(sec, nanosec, self.frame_id, run_id, self.sender, step, mode, layer, hop, degree,
                                   x, y, feats)
         return decode_gnn_packet(buf)
 
     def encode(self, stamp_sec: int, stamp_nanosec: int, run_id: int, step: int, mode: int, layer: int, hop: int,
                sender_degree: int, sender_x_m: float, sender_y_m: float, features: np.ndarray) -> bytes:
-        """``encode_gnn_packet`` with this frame_id and sender, byte for byte."""
-        f = np.ascontiguousarray(features, np.dtype("<f4")).reshape(-1)
+        """The packet's bytes (``encode_gnn_packet`` is this with a codec made for the call)."""
+        f = np.ascontiguousarray(features, self._features).reshape(-1)
         return self._struct.pack(self._prefix, stamp_sec, stamp_nanosec, len(self._frame), self._frame, run_id,
                                  len(self._sender), self._sender, step, mode, layer, hop, sender_degree,
                                  sender_x_m, sender_y_m, f.size) + f.tobytes()
