@@ -744,7 +744,7 @@ class RobotCore:
                "dropped": dict(self.dropped), "weights": self.weights.tolist(), "action": v.tolist(),
                "missing_links": {bv.ns(j): c for j, c in sorted(self.missing_links.items())},
                "bad_input": self.rejections.as_dict(),
-               "map_seen_px": int(self.maps.seen.sum()),
+               "map_seen_px": int(np.count_nonzero(self.maps.seen)),
                "beacon_s": self.stats["beacon_s"][-1], "step_s": self.stats["step_s"][-1], "round_s": rounds,
                "io": dict(self.io)}
         self.io.clear()

@@ -182,6 +182,27 @@ def delayed_forward(net: LpacNet, images: torch.Tensor, adjacency: torch.Tensor,
     return net.action(x), sent
 
 
+def delayed_staged_forward(net: LpacNet, images: torch.Tensor, adjacency: np.ndarray, previous: list | None = None):
+    """The delayed graph filter robot by robot, as robot_node runs it (``DelayedExchange``): robot i
+    perceives and applies ``delayed_robot_step`` to one packet from each in-range j (j's hop values of
+    the previous step, j's degree now), in ascending sender order.  ``previous``: what each robot sent
+    at t-1 (per robot, per layer (K, width)); None at the first step (zeros, a robot's first packet).
+    Returns (normalised actions (N, 2), what each robot sends now).  Equals ``delayed_forward`` to
+    float rounding."""
+    n = len(adjacency)
+    nbrs = [np.flatnonzero(adjacency[i]) for i in range(n)]
+    deg = [len(nb) for nb in nbrs]
+    if previous is None:
+        previous = [[torch.zeros(g.hops, g.taps[0].in_features) for g in net.gnn]] * n
+    actions, sent = [], []
+    for i in range(n):
+        a, s = delayed_robot_step(net, net.perception(images[i:i + 1])[0], deg[i],
+                                  [(previous[j], deg[j]) for j in nbrs[i]])
+        actions.append(a)
+        sent.append(s)
+    return torch.stack(actions), sent
+
+
 def delayed_robot_step(net: LpacNet, x0: torch.Tensor, degree: int, received: list[tuple[list, int]]):
     """One robot's delayed graph filter: its perception x0 and its neighbours' packets of this step.
 
@@ -371,8 +392,16 @@ class LpacPolicy:
 
     @torch.no_grad()
     def act_staged(self, inputs: np.ndarray, adjacency: np.ndarray) -> np.ndarray:
+        """Velocities (N, 2) computed robot by robot, as the nodes do (``staged_forward``)."""
         return self._to_velocity(staged_forward(self.net, torch.from_numpy(np.asarray(inputs, np.float32)),
                                                 np.asarray(adjacency, bool)))
+
+    @torch.no_grad()
+    def act_delayed_staged(self, inputs: np.ndarray, adjacency: np.ndarray, previous: list | None = None):
+        """``act_delayed`` robot by robot, as the nodes do (``delayed_staged_forward``)."""
+        out, sent = delayed_staged_forward(self.net, torch.from_numpy(np.asarray(inputs, np.float32)),
+                                           np.asarray(adjacency, bool), previous)
+        return self._to_velocity(out), sent
 
 
 def widen_to(policy: LpacPolicy, cfg: Config) -> LpacPolicy:

@@ -15,6 +15,8 @@ the same config: the cost of a step does not depend on the weights) and reports:
                 tick, pose, observation, dual weights) and sent (beacon, packets, command), from the traces
   CPU           per step: world_sim's and a robot's (median; all threads, and its main thread alone:
                 the rest is DDS's threads)
+  equals Episode  the run against the in-process Episode, bit for bit (positions, costs, lambda; LPAC
+                computed robot by robot as the nodes do: scripts/swarm/exact.py)
 --beacons cells,all runs each N with the partitioned beacons and with the old all-to-all topic in the
 same call (--discovery simple,server and --node-services on,off likewise); --world-scale scales the
 world side with sqrt(N / 32) (the density of 32 robots).
@@ -46,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scripts.swarm.exact import episode_difference  # noqa: E402
 from scripts.swarm.spec import LaunchSpec  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
 from world_sim.ros_common import set_parent_death_signal  # noqa: E402
@@ -114,22 +117,12 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            "cpu_busy": sum(cpu.values()) * s["steps_per_s"] / 1e3 / os.cpu_count(),
            "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
     row["controller"], row["discovery"] = args.controller, discovery
-    if args.controller == "dcvt":
-        row["exact"] = equals_episode(out, config or args.config, n, args.steps)
+    difference = episode_difference(out, args.controller, model if args.controller == "lpac" else None)
+    row["exact"] = difference is None
+    if difference:
+        print(f"N={n}: the run differs from the in-process Episode: {difference}", flush=True)
     print(json.dumps(row), flush=True)
     return row
-
-
-def equals_episode(out: Path, config: str | None, n: int, steps: int) -> bool:
-    """Whether the recorded run equals the in-process Episode (same seed) bit for bit: positions, costs, lambda."""
-    from dual_coordinator.episode import Episode, EpisodeSetup
-    from robot_node.registry import make_controller
-    cfg = load_config(config, {"robots.num_robots": n, "episode.num_steps": steps})
-    ref = Episode(EpisodeSetup.make(cfg), make_controller("dcvt", cfg, None)).run()
-    rows = [json.loads(x) for x in (out / "episode_exact.jsonl").read_text().splitlines()]
-    return len(rows) == len(ref) and all(
-        r["costs"] == e.costs.tolist() and r["lambda"] == e.lam.tolist()
-        and r["positions_m"] == e.positions_m.ravel().tolist() for r, e in zip(rows, ref))
 
 
 def sized_config(cfg, n: int, out: Path):
@@ -163,7 +156,8 @@ def main():
                     help="exact: the paper's L x K rounds per step (the target); delayed: one packet per step")
     ap.add_argument("--out", default="runs/bench_stack")
     ap.add_argument("--controller", default="lpac", choices=("lpac", "dcvt"),
-                    help="dcvt: a run that must equal the in-process Episode bit for bit (checked, 'exact')")
+                    help="every run is checked against the in-process Episode bit for bit ('exact'; LPAC "
+                         "computed robot by robot, as the nodes do: scripts/swarm/exact.py)")
     ap.add_argument("--discovery", default="simple", help="comma-separated: simple (every participant meets "
                     "every other) and/or server (a Fast DDS Discovery Server on 127.0.0.1), e.g. simple,server: "
                     "each N with both, in one call")
@@ -251,8 +245,8 @@ def main():
     lines = ["| robots | beacons | node services | discovery | steps/s | round median / p99 (ms) | beacon median (ms) | "
              "mean degree | "
              "beacons in / msgs in / msgs out per robot-step | discovery (s) | CPU per step: world_sim / robot "
-             "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) | equals Episode |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
@@ -264,7 +258,7 @@ def main():
                      f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "
                      f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | "
                      f"{r['cpu_busy']:.0%} | "
-                     f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} |")
+                     f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} | {'yes' if r['exact'] else 'no'} |")
     comparison = path_comparison(rows, sizes) if len(paths) > 1 else None
     if comparison:
         lines += ["", comparison[0]]
@@ -277,7 +271,8 @@ def main():
         f"steps_per_s_{r['robots']}_{r['label']}={r['steps_per_s']:.2f} "
         f"discovery_s_{r['robots']}_{r['label']}={r['discovery_s']:.1f} "
         f"robot_cpu_ms_{r['robots']}_{r['label']}={r['robot_cpu_ms_per_step']:.1f} "
-        f"beacons_in_{r['robots']}_{r['label']}={r['beacons_in_per_step']:.1f}" for r in rows))
+        f"beacons_in_{r['robots']}_{r['label']}={r['beacons_in_per_step']:.1f} "
+        f"exact_{r['robots']}_{r['label']}={int(r['exact'])}" for r in rows))
 
 
 def path_comparison(rows: list[dict], sizes: list[int]) -> tuple[str, str]:

@@ -49,7 +49,8 @@ TOP_KEYS = {"name", "number", "title", "report", "paper_ref", "controllers", "en
 REQUIRED = ("name", "number", "title", "report", "paper_ref", "controllers", "envs", "first_seed", "settings")
 # Relative cost of one step of each controller at 32 robots on 1024 m (bench_episode): only the
 # order of the jobs uses it, slowest first, so that no worker idles at the end on a long job.
-STEP_COST = {"lpac": 4.0, "lpac_delayed": 4.0, "dcvt": 2.0, "sfcc": 1.3, "ccvt": 1.0, "clairvoyant": 0.3}
+STEP_COST = {"lpac": 4.0, "lpac_delayed": 4.0, "lpac_staged": 6.0, "lpac_delayed_staged": 6.0,   # staged: 99, 108
+             "dcvt": 2.0, "sfcc": 1.3, "ccvt": 1.0, "clairvoyant": 0.3}          # ms/step at 32 robots, lpac 70
 
 
 class SweepError(ValueError):

@@ -16,7 +16,8 @@ from scripts.sweep_measures import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, final_m
                                     time_avg_max)
 
 NAMES = {"clairvoyant": "Clairvoyant", "ccvt": "Centralized CVT", "dcvt": "Decentralized CVT", "sfcc": "SFCC",
-         "lpac": "LPAC", "lpac_delayed": "LPAC (delayed GNN)"}
+         "lpac": "LPAC", "lpac_delayed": "LPAC (delayed GNN)", "lpac_staged": "LPAC (robot by robot)",
+         "lpac_delayed_staged": "LPAC (delayed GNN, robot by robot)"}
 # The paper's colours (its mSteelGray, mDarkRed, mGreen, mDarkBlue); D-CVT is not in its figure.
 COLORS = {"clairvoyant": "#5f7a8c", "sfcc": "#8b1c1c", "ccvt": "#2e8b3a", "lpac": "#1c3f8b", "dcvt": "#d07a1a",
           "lpac_delayed": "#7a4fb0"}

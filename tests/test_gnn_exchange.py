@@ -8,7 +8,7 @@ import torch
 
 from robot_node.gnn_exchange import (MODE_DELAYED, DelayedExchange, GnnExchange, Packet, neighbour_set,
                                      subscription_targets)
-from robot_node.lpac import LpacPolicy, delayed_forward, staged_forward
+from robot_node.lpac import LpacPolicy, delayed_forward, delayed_staged_forward, staged_forward
 from world_sim.config import load_config
 from world_sim.weights_timing import weights_for_step
 from world_sim.world import comm_adjacency
@@ -194,11 +194,12 @@ def test_lost_packet_round_proceeds_with_the_links_that_arrived():
 
 
 def test_delayed_exchange_equals_batched_over_steps():
-    """Each robot's DelayedExchange (one packet per neighbour per step) equals delayed_forward."""
+    """Each robot's DelayedExchange (one packet per neighbour per step) equals delayed_forward to 1e-5,
+    and delayed_staged_forward (the in-process lpac_delayed_staged) bit for bit."""
     policy, pos, images = _swarm(2)
     net = policy.net
     rng = np.random.default_rng(4)
-    previous_batched, previous = None, [None] * 7
+    previous_batched, previous, previous_staged = None, [None] * 7, None
     r_c = CFG.comm.comm_radius_m
     for step in range(3):
         p = pos + rng.uniform(-3, 3, size=pos.shape)
@@ -220,7 +221,10 @@ def test_delayed_exchange_equals_batched_over_steps():
                     ex[j].receive(pk)
         assert all(e.done for e in ex)
         with torch.no_grad():
-            torch.testing.assert_close(torch.stack([e.action() for e in ex]), batched, atol=1e-5, rtol=0)
+            actions = torch.stack([e.action() for e in ex])
+            torch.testing.assert_close(actions, batched, atol=1e-5, rtol=0)
+            staged, previous_staged = delayed_staged_forward(net, torch.from_numpy(imgs), adj, previous_staged)
+        assert torch.equal(actions, staged), (step, (actions - staged).abs().max())
         previous = [e.sent for e in ex]
         assert ex[0].receive(sent[1][0]) == [] and ex[0].dropped["duplicate"] == 1
 

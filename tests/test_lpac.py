@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step, neighbour_sum,
+from robot_node.lpac import (CheckpointError, LpacNet, LpacPolicy, delayed_forward, delayed_robot_step,
+                             delayed_staged_forward, neighbour_sum,
                              pack_delayed, retain_freed_memory, shift_operator, staged_forward, unpack_delayed,
                              widen_to)
 from robot_node.perception import (MapChannelCache, area_downsample, dihedral, neighbour_channels, num_channels,
@@ -38,13 +39,14 @@ def test_staged_equals_batched(n):
 
 def test_delayed_per_robot_equals_batched_as_the_graph_changes():
     """The delayed filter run robot by robot (one packet of last step's hop values per neighbour, packed
-    and unpacked as on the wire) equals the batched delayed_forward, step after step."""
+    and unpacked as on the wire) equals the batched delayed_forward, step after step;
+    delayed_staged_forward is that loop, bit for bit."""
     torch.manual_seed(2)
     cfg = Config()
     net = LpacNet(cfg.model, 16).eval()
     rng = np.random.default_rng(5)
     n = 7
-    previous, sent_by = None, None
+    previous, sent_by, staged_previous = None, None, None
     with torch.no_grad():
         for t in range(4):
             x = torch.from_numpy(rng.normal(size=(n, 4, 16, 16)).astype(np.float32))
@@ -61,6 +63,9 @@ def test_delayed_per_robot_equals_batched_as_the_graph_changes():
                 sent.append(pack_delayed(s))
             sent_by = sent
             torch.testing.assert_close(torch.stack(outs), batched, atol=1e-5, rtol=1e-5)
+            staged, staged_previous = delayed_staged_forward(net, x, adj, staged_previous)
+            assert torch.equal(staged, torch.stack(outs)), t
+            assert all(np.array_equal(pack_delayed(s), p) for s, p in zip(staged_previous, sent)), t
     with pytest.raises(ValueError, match="delayed GNN packet has 3 features"):
         unpack_delayed(net, np.zeros(3, np.float32))
 

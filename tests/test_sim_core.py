@@ -228,23 +228,37 @@ def test_a_revival_request_inside_the_backoff_is_granted_when_it_ends():
     assert core.step == 6 and core.book.live[3] and core.book.revived[3] == [3, 6]
 
 
-def test_a_status_from_outside_the_robots_namespace_is_dropped_after_the_grace():
+def test_a_status_from_outside_the_robots_namespace_is_held_and_counted_after_the_grace():
     cfg = small_cfg(**{"runtime.step_timeout_s": 100.0})
     core, _ = started(cfg)
     answer(core, range(N), 0.0)
     core.book.kill(3)                                  # (as after a step timeout)
     core.on_status(status(3), 1.3, lambda i: False)
     core.on_timer(1.3 + PUBLISHER_GRACE_S / 2, has_own_publisher=lambda i: False)
-    assert 3 in core.unverified
-    core.on_timer(1.4 + PUBLISHER_GRACE_S, has_own_publisher=lambda i: False)
-    assert core.unverified == {} and core.rejections.by_kind() == {"foreign_publisher": 1}
-    answer(core, [0, 1, 2], 5.0)
-    assert not core.book.live[3]
-    # the graph learns the real node's name late: held, then accepted
-    core.on_status(status(3), 6.0, lambda i: False)
-    core.on_timer(6.1, has_own_publisher=lambda i: True)
-    answer(core, [0, 1, 2], 6.2)
-    assert core.book.live[3] and core.book.revived == {3: [3]}
+    assert 3 in core.unverified and core.rejections.by_kind() == {}
+    for k in range(3):                                 # counted once, however long it is held
+        core.on_timer(1.4 + PUBLISHER_GRACE_S + k, has_own_publisher=lambda i: False)
+    assert 3 in core.unverified and core.rejections.by_kind() == {"foreign_publisher": 1}
+    answer(core, [0, 1, 2], 8.0)
+    assert not core.book.live[3]                        # never accepted while unverified
+    # the graph learns the real node's name late: the held status is accepted then
+    out = core.on_timer(20.0, has_own_publisher=lambda i: True)
+    assert any("verified after 18.7 s" in line.text for line in out), out
+    answer(core, [0, 1, 2], 20.1)
+    assert core.book.live[3] and core.book.revived == {3: [3]} and core.unverified == {}
+
+
+def test_ready_statuses_verified_late_still_start_the_run():
+    """At 128 robots on 2 cores the graph learnt the robots' node names after more than the grace:
+    dropping those statuses left 84 of 128 robots never ready (the start froze until its timeout)."""
+    core = SimCore(small_cfg(), RID, 0.0)
+    ends = Endpoints([1] * N, [1] * N, [1] * N, N)
+    for i in range(N):
+        core.on_status(status(i), 0.1, lambda i: i < 2)          # the graph knows robots 0 and 1 only
+    assert states(core.on_timer(0.2 + 10 * PUBLISHER_GRACE_S, ends, lambda i: i < 2)) == []
+    assert core.rejections.by_kind() == {"foreign_publisher": N - 2} and not core.started
+    out = states(core.on_timer(40.0, ends, lambda i: True))
+    assert core.started and [s.step for s in out] == [0]
 
 
 def test_the_rate_cap_holds_a_complete_step():

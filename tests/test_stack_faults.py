@@ -2,7 +2,8 @@
 
 Real processes over real DDS, each run in its own domain (see tests/stack_helpers.py):
 - a GNN with 10% injected packet loss finishes; rounds go on with the links that arrived;
-- the delayed GNN (one packet per step) on the stack equals the in-process delayed filter;
+- the delayed GNN (one packet per step) on the stack equals the in-process delayed filter (to 1e-5
+  batched, bit for bit robot by robot);
 - a dual_coordinator killed and restarted resumes from its last lambda: the run equals an
   uninterrupted in-process episode bit for bit;
 - a robot node killed and restarted rejoins with maps rebuilt from fresh observations;
@@ -146,6 +147,8 @@ def test_delayed_gnn_on_the_stack_equals_the_in_process_delayed_filter(tmp_path,
         for i, r in enumerate(recs):
             assert r["used_packets"] == len(r["neighbours"]), (t, i)      # one packet per neighbour per step
     assert edges > 0
+    from scripts.swarm.exact import episode_difference            # robot by robot in process: bit for bit
+    assert episode_difference(out, "lpac", random_model) is None
 
 
 def test_delayed_gnn_in_real_time_keeps_the_control_rate(tmp_path, small_config, random_model):

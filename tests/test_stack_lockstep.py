@@ -3,7 +3,8 @@
 - lockstep equivalence: a 6-robot, 30-step dcvt run with dual updates at steps 10, 20, 30 gives
   bit for bit the positions, costs and lambda of the in-process ``Episode`` from the same seed;
 - decentralized GNN: every robot's LPAC action (its own perception, 5 layers x 3 hops of packets
-  over topics) equals the batched ``LpacPolicy.act_batched`` on the same graph to 1e-5;
+  over topics) equals the batched ``LpacPolicy.act_batched`` on the same graph to 1e-5, and the run
+  equals the in-process ``Episode`` with the network computed robot by robot bit for bit;
 - in-range only: no robot holds a subscription to a peer beyond r_c + margin, every packet it used
   came from a peer within r_c, and its subscriptions follow the peers as they move;
 - process hygiene: every PID gone and no /dev/shm/fastrtps_* left after a run, also after Ctrl-C;
@@ -156,6 +157,10 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
     other = tmp_path.parent / f"lpac_actions_{'typed' if packet_path == 'lean' else 'lean'}.npy"
     if other.exists():           # the second of the two parametrised runs: the paths agree bit for bit
         assert other.read_bytes() == actions.tobytes()
+    # The whole run equals the in-process Episode with the network computed robot by robot (lpac_staged):
+    # positions, costs and lambda bit for bit.
+    from scripts.swarm.exact import episode_difference
+    assert episode_difference(out, "lpac", model) is None
     print(f"max |decentralized - batched| = {worst:.2e}; {edges} directed edges; {band} subscriptions "
           f"in the margin band; {sub_changes} subscription changes after step 0 (changes: see the dcvt test)")
 

@@ -19,7 +19,11 @@ logged once per (source, kind).  No message content raises here.
   command waits 1, 2, 4, ... steps before the next revival (requests inside the wait are counted
   ``revive_rate_limited`` and granted when it ends), so a forger stalls the swarm by at most about
   log2(steps) + 2 step timeouts.  A status whose robot has no publisher in its own namespace
-  /robot_<i> on /swarm/status is held a grace period, then dropped as ``foreign_publisher``.
+  /robot_<i> on /swarm/status is held until the graph shows one (re-checked on every timer tick),
+  and counted once as ``foreign_publisher`` if that takes longer than a grace period.  It is not
+  dropped: at 128 robots on 2 cores the graph learnt the robots' node names after more than the
+  grace, and dropping their statuses froze the start (a robot announces readiness once).  Holding
+  costs one entry per robot index, and accepts no more than an immediate check would have.
 
 Publisher identity: rclpy's EventsExecutor (Jazzy, rclpy 7.1.6) fails on a callback taking
 (msg, msg_info) ("SystemError: null argument to internal routine"), and even under the
@@ -47,7 +51,7 @@ from .position_noise import refuse_on_ros
 from .stepper import WorldStepper
 
 MAX_COMMAND_SPEED_FACTOR = 1.0 + 1e-9     # commands above v_max (beyond rounding) are dropped and counted
-PUBLISHER_GRACE_S = 3.0                   # the graph may learn a new node's name after its first message
+PUBLISHER_GRACE_S = 3.0                   # a status unverified for longer is counted (foreign_publisher)
 WAITING_LOG_EVERY_S = 10.0                # period of the start-up "waiting" log line
 
 
@@ -111,6 +115,7 @@ class SimCore:
         self.discovery_s = None
         self.ready: set[int] = set()
         self.unverified: dict[int, float] = {}          # robot -> when its unproven ready status came
+        self.overdue: set[int] = set()                  # unverified past the grace (counted once)
         self.revival = {i: Revival() for i in range(n)}
         self.external_pose: dict[int, tuple[np.ndarray, float]] = {}
         self.latest_cmd = np.zeros((n, 2))
@@ -169,6 +174,7 @@ class SimCore:
 
     def _ready(self, i: int, now: float) -> list:
         self.unverified.pop(i, None)
+        self.overdue.discard(i)
         self.ready.add(i)
         if not self.started or self.book.live[i] or not self._fresh(i, now):
             return []
@@ -260,11 +266,15 @@ class SimCore:
         out: list = []
         for i, since in list(self.unverified.items()):
             if has_own_publisher is None or has_own_publisher(i):
+                if i in self.overdue:
+                    out.append(LogLine("info", f"robot {i}'s ready status verified after {now - since:.1f} s "
+                                               f"(its publisher reached the graph late)"))
                 out += self._ready(i, now)
-            elif now - since > PUBLISHER_GRACE_S:
-                del self.unverified[i]
-                self._reject("status", Rejection("foreign_publisher", f"ready status for robot {i} from a node "
-                                                 f"outside /{ns(i)}"), out)
+            elif now - since > PUBLISHER_GRACE_S and i not in self.overdue:
+                self.overdue.add(i)
+                self._reject("status", Rejection("foreign_publisher", f"ready status for robot {i} with no publisher "
+                                                 f"in /{ns(i)} after {PUBLISHER_GRACE_S:g} s (held until one "
+                                                 f"appears)"), out)
         if not self.started:
             if len(self.ready) == self.n and endpoints is not None and self.matched(endpoints):
                 self.started = True
