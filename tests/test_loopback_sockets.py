@@ -353,13 +353,17 @@ if __name__ == "__main__":
 
 
 # A reliable, transient-local KEEP_LAST 5 writer (the GNN packets' and beacons' QoS kind) publishing
-# 300 samples to a reader in another process; both exit by themselves.
+# 300 samples to a reader in another process; both exit by themselves.  The writer starts once the
+# reader has matched it too (a file says so: a sample sent before that is not the reader's, and the
+# 5-deep history cannot repair it; a fresh clone once received 280) and stays until every sample is
+# acknowledged (a lost one is repaired at the periodic heartbeat).
 HEARTBEAT_PROBE = r"""
-import sys, time
+import os, sys, time
 import rclpy
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
-role, n = sys.argv[1], 300
+role, ready_file, n = sys.argv[1], sys.argv[2], 300
 rclpy.init()
 node = rclpy.create_node("heartbeat_" + role)
 # the writer's history fills after 5 samples; the reader keeps all (a slow reader drops none)
@@ -368,15 +372,18 @@ qos = QoSProfile(depth=5 if role == "pub" else n, reliability=ReliabilityPolicy.
 deadline = time.monotonic() + 60
 if role == "pub":
     pub = node.create_publisher(String, "/heartbeat_check", qos)
-    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    while (pub.get_subscription_count() < 1 or not os.path.exists(ready_file)) and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
     for i in range(n):
         pub.publish(String(data="x" * 64))
         time.sleep(0.002)
-    time.sleep(0.5)
+    pub.wait_for_all_acked(Duration(seconds=15))
 else:
     got = []
-    node.create_subscription(String, "/heartbeat_check", got.append, qos)
+    sub = node.create_subscription(String, "/heartbeat_check", got.append, qos)
+    while sub.get_publisher_count() < 1 and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    open(ready_file, "w").close()
     while len(got) < n and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
     print("received", len(got), flush=True)
@@ -385,7 +392,7 @@ rclpy.try_shutdown()
 """
 
 
-def test_writers_send_no_heartbeat_with_each_sample():
+def test_writers_send_no_heartbeat_with_each_sample(tmp_path):
     """The profile's data writers have heartbeat piggyback off: a reliable writer with a full KEEP_LAST
     history otherwise adds a HEARTBEAT to every DATA and each reader answers with an ACKNACK (0.89 and
     0.46 per DATA on an 8-robot run).  Counted on loopback with a raw capture."""
@@ -400,8 +407,8 @@ def test_writers_send_no_heartbeat_with_each_sample():
         with ros_env.free_domain_id() as domain:
             env = ros_env.ros_environment(domain)
             for role in ("sub", "pub"):
-                procs.append(subprocess.Popen([sys.executable, "-c", HEARTBEAT_PROBE, role], env=env,
-                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                procs.append(subprocess.Popen([sys.executable, "-c", HEARTBEAT_PROBE, role, str(tmp_path / "ready")],
+                                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
             outs = [p.communicate(timeout=120) for p in procs]
     finally:
         kinds = cap.stop() and cap.submessages["lo"]
