@@ -117,7 +117,7 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            "cpu_busy": sum(cpu.values()) * s["steps_per_s"] / 1e3 / os.cpu_count(),
            "wall_s": time.monotonic() - t0, "spawn": args.spawn, "killed": s["killed"], "shm_left": s["shm_left"]}
     row["controller"], row["discovery"] = args.controller, discovery
-    difference = episode_difference(out, args.controller, model if args.controller == "lpac" else None)
+    difference = episode_difference(out, args.controller, model)   # (dcvt has no model)
     row["exact"] = difference is None
     if difference:
         print(f"N={n}: the run differs from the in-process Episode: {difference}", flush=True)

@@ -108,26 +108,21 @@ class WorldSimNode(Node):
             elif isinstance(e, StepState):
                 self._publish(e)
 
-    def _status_namespaces(self) -> set:
-        return {p.node_namespace for p in self.get_publishers_info_by_topic(rc.STATUS)}
-
-    def _has_own_publisher(self, i: int) -> bool:
-        """Whether robot i has a publisher on /swarm/status in its own namespace /robot_<i>."""
-        return f"/{rc.ns(i)}" in self._status_namespaces()
-
-    def _on_status(self, msg: RobotStatus):
-        return self.core.on_status(msg, time.monotonic(), self._has_own_publisher)
-
-    def _graph_check(self):
-        """``_has_own_publisher`` for one timer tick: the graph read once, however many statuses are held."""
+    def _own_publisher_check(self):
+        """``has_own_publisher(i)``: whether robot i has a publisher on /swarm/status in its own namespace
+        /robot_<i>.  The graph is read at the first question and reused for the rest of this callback,
+        however many held statuses the timer re-checks."""
         namespaces = None
 
         def has_own_publisher(i: int) -> bool:
             nonlocal namespaces
             if namespaces is None:
-                namespaces = self._status_namespaces()
+                namespaces = {p.node_namespace for p in self.get_publishers_info_by_topic(rc.STATUS)}
             return f"/{rc.ns(i)}" in namespaces
         return has_own_publisher
+
+    def _on_status(self, msg: RobotStatus):
+        return self.core.on_status(msg, time.monotonic(), self._own_publisher_check())
 
     def _on_timer(self):
         core = self.core
@@ -140,7 +135,7 @@ class WorldSimNode(Node):
                                  (i.node_namespace, i.node_name) == ("/", BAG_NODE)
                                  for i in self.get_subscriptions_info_by_topic(rc.TICK)),
                              self.pub_info.get_subscription_count())
-        return core.on_timer(time.monotonic(), ends, self._graph_check())
+        return core.on_timer(time.monotonic(), ends, self._own_publisher_check())
 
     # -- effects -------------------------------------------------------------------------------------
     def _publish(self, s: StepState) -> None:

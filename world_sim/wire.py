@@ -117,7 +117,7 @@ class PacketCodec:
     def __init__(self, frame_id: str, sender: str, order: str = "<"):
         if order not in ("<", ">"):
             raise ValueError(f"order must be '<' or '>', got {order!r}")
-        self.frame_id, self.sender, self._order = frame_id, sender, order
+        self.frame_id, self.sender = frame_id, sender
         self._frame, self._sender = frame_id.encode("utf-8") + b"\x00", sender.encode("utf-8") + b"\x00"
         fmt, pos = [order + "2s2xiI"], 12
 
