@@ -7,9 +7,10 @@
 
 `fn` is a module-level function of the installed project (workers import it by name), takes one
 job and returns a picklable result.  The caller writes the results, so workers need no shared file
-system; a file the jobs need (an LPAC checkpoint) travels once per worker with ``share_file`` and
-is read back on the worker with ``local_copy``.  scripts/evaluate.py, scripts/generate_dataset.py
-and scripts/sweep.py run their jobs through this module.
+system; a file the jobs need (an LPAC checkpoint) travels once per worker with ``share_file`` (the
+local pool writes it once to the temp folder) and is read back on the worker with ``local_copy``.
+scripts/evaluate.py, scripts/generate_dataset.py and scripts/sweep.py run their jobs through this
+module.
 
 ``run_writing`` is that loop with a progress bar; on Ctrl-C it stops the local workers and exits
 with one line and status 130, keeping what was written.  On Dask a job whose worker dies is run
@@ -52,8 +53,28 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _hold_stop_signals(caught: list) -> Callable[[], None]:
+    """Hold Ctrl-C and SIGTERM while the pool is built; returns what undoes it.  A handler that
+    raised inside Pool() (run_writing's) would leave a half-built pool whose thread goes on starting
+    workers.  SIGINT is also blocked, and the workers, born of this thread or of the pool's threads
+    started now, inherit that mask through fork and exec until their initializer ignores SIGINT: a
+    Ctrl-C that reaches the group while one still imports would raise KeyboardInterrupt there and
+    print its traceback."""
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    stop_signals = (signal.SIGINT, signal.SIGTERM)
+    main = threading.current_thread() is threading.main_thread()     # handlers run in the main thread only
+    previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in stop_signals} if main else {}
+
+    def restore():
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+    return restore
+
+
 def _start_worker(started):
     _ignore_sigint()
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})   # a Ctrl-C held since birth is dropped now
     started.put(os.getpid())
 
 
@@ -74,14 +95,12 @@ def _call(fn: Callable, item):
 
 class LocalPool:
     """``workers`` spawned processes (spawn: no inherited state, as on a cluster)."""
+    workers_share_temp_folder = True
 
     def __init__(self, workers: int):
         if workers < 1:
             raise ExecutorError(f"--workers must be >= 1, got {workers}")
         self.workers = workers
-
-    def share(self, value):
-        return value
 
     def run(self, fn: Callable, jobs: Iterable) -> Iterator[tuple]:
         """A worker that dies (SIGKILL, the kernel's out-of-memory killer) takes its job with it and
@@ -91,22 +110,37 @@ class LocalPool:
         if not jobs:
             return
         ctx = get_context("spawn")
-        started, workers = ctx.SimpleQueue(), set()
-        with ctx.Pool(min(self.workers, len(jobs)), initializer=_start_worker, initargs=(started,)) as pool:
-            results = pool.imap_unordered(functools.partial(_call, fn), enumerate(jobs))
-            for _ in jobs:
-                while True:
-                    try:
-                        index, result = results.next(timeout=WORKER_CHECK_S)
-                        break
-                    except PoolTimeout:          # no result for a while: is every worker still there?
-                        while not started.empty():
-                            workers.add(started.get())
-                        lost = sorted(pid for pid in workers if _ended(pid))
-                        if lost:
-                            raise ExecutorError(f"worker process {lost[0]} ended while jobs were running (killed "
-                                                f"by a signal: out of memory? see dmesg), and its job with it")
-                yield jobs[index], result
+        started = ctx.SimpleQueue()
+        caught = []
+        restore = _hold_stop_signals(caught)
+        try:
+            pool = ctx.Pool(min(self.workers, len(jobs)), initializer=_start_worker, initargs=(started,))
+        except BaseException:
+            restore()
+            raise
+        with pool:
+            restore()                    # a signal held meanwhile acts now, where the pool is stopped
+            for signum in caught[:1]:
+                signal.raise_signal(signum)
+            yield from self._results(pool, fn, jobs, started)
+
+    @staticmethod
+    def _results(pool, fn: Callable, jobs: list, started) -> Iterator[tuple]:
+        workers = set()
+        results = pool.imap_unordered(functools.partial(_call, fn), enumerate(jobs))
+        for _ in jobs:
+            while True:
+                try:
+                    index, result = results.next(timeout=WORKER_CHECK_S)
+                    break
+                except PoolTimeout:          # no result for a while: is every worker still there?
+                    while not started.empty():
+                        workers.add(started.get())
+                    lost = sorted(pid for pid in workers if _ended(pid))
+                    if lost:
+                        raise ExecutorError(f"worker process {lost[0]} ended while jobs were running (killed "
+                                            f"by a signal: out of memory? see dmesg), and its job with it")
+            yield jobs[index], result
 
     def describe(self) -> str:
         return f"local pool, {self.workers} worker(s)"
@@ -117,6 +151,7 @@ class LocalPool:
 
 class DaskCluster:
     """A running Dask distributed scheduler (``dask scheduler``) and its workers (``dask worker``)."""
+    workers_share_temp_folder = False       # they may run on other machines
 
     def __init__(self, address: str, timeout_s: float = CONNECT_TIMEOUT_S):
         check_scheduler(address)
@@ -214,21 +249,38 @@ def make_executor(workers: int, scheduler: str | None = None, connect_timeout_s:
 
 # -- files the jobs need, sent with them (no shared file system) ---------------------------------
 def share_file(ex, path: str | Path) -> dict:
-    """{"sha256", "suffix", "data"}: the file's bytes, sent once per worker (a future on Dask)."""
+    """{"sha256", "suffix", "size", "data"}: the file's bytes, sent once per worker (a future on Dask).
+    The local pool's workers use this machine's temp folder, so the file is written there now and the
+    jobs carry no bytes ("data" None): a 21 MB checkpoint in every job kept the pool's task pipe full,
+    and Pool.terminate (Ctrl-C) can hang for ever on a task half-written to that pipe."""
     data = Path(path).read_bytes()
-    return {"sha256": hashlib.sha256(data).hexdigest(), "suffix": Path(path).suffix, "data": ex.share(data)}
+    shared = {"sha256": hashlib.sha256(data).hexdigest(), "suffix": Path(path).suffix, "size": len(data)}
+    if ex.workers_share_temp_folder:
+        _write_copy(shared, data)
+        return shared | {"data": None}
+    return shared | {"data": ex.share(data)}
+
+
+def _copy_path(shared: dict) -> Path:
+    return Path(tempfile.gettempdir()) / "coverage-shared-files" / (shared["sha256"] + shared["suffix"])
+
+
+def _write_copy(shared: dict, data: bytes) -> Path:
+    if hashlib.sha256(data).hexdigest() != shared["sha256"]:
+        raise ExecutorError(f"shared file {shared['sha256'][:12]}: bytes do not match their SHA-256")
+    path = _copy_path(shared)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    return path
 
 
 def local_copy(shared: dict) -> Path:
     """On the worker: the shared file, written once per machine under the temp folder, named by content."""
-    folder = Path(tempfile.gettempdir()) / "coverage-shared-files"
-    path = folder / (shared["sha256"] + shared["suffix"])
-    if path.is_file() and path.stat().st_size == len(shared["data"]):
+    path = _copy_path(shared)
+    if path.is_file() and path.stat().st_size == shared["size"]:
         return path
-    folder.mkdir(parents=True, exist_ok=True)
-    if hashlib.sha256(shared["data"]).hexdigest() != shared["sha256"]:
-        raise ExecutorError(f"shared file {shared['sha256'][:12]}: bytes do not match their SHA-256")
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(shared["data"])
-    os.replace(tmp, path)
-    return path
+    if shared["data"] is None:
+        raise ExecutorError(f"shared file {path}: gone or changed since the run wrote it (a temp folder cleaned?)")
+    return _write_copy(shared, shared["data"])

@@ -421,11 +421,29 @@ def _as_a_background_job():
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
 
 
-@pytest.mark.parametrize("how", ["ctrl_c_to_the_group", "sigterm_to_a_background_sweep"])
+def _worker_importing(pid: int) -> bool:
+    """Whether a pool worker of ``pid`` has started Python (it catches SIGINT) and so imports the
+    sweep's modules, which takes it a second or more."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            if ppid != pid or b"spawn_main" not in (stat.parent / "cmdline").read_bytes():
+                continue
+            caught = next(ln for ln in (stat.parent / "status").read_text().splitlines() if ln.startswith("SigCgt:"))
+            if int(caught.split()[1], 16) & (1 << (signal.SIGINT - 1)):
+                return True
+        except (OSError, IndexError, ValueError, StopIteration):
+            continue                             # a process that ended meanwhile
+    return False
+
+
+@pytest.mark.parametrize("how", ["ctrl_c_to_the_group", "ctrl_c_while_the_workers_import",
+                                 "sigterm_to_a_background_sweep"])
 def test_ctrl_c_stops_the_sweep_in_one_line_and_a_rerun_finishes_it(tiny, local_run, tmp_path, how):
-    """SIGINT to the sweep (as Ctrl-C sends to its process group), or SIGTERM to the PID of a sweep
-    started in the background (SIGINT ignored): no traceback, status 130 or 143, the jobs it had
-    finished kept, its workers gone; the rerun runs only the rest and equals the whole run."""
+    """SIGINT to the sweep (as Ctrl-C sends to its process group), also while its workers are still
+    importing, or SIGTERM to the PID of a sweep started in the background (SIGINT ignored): no
+    traceback, status 130 or 143, the jobs it had finished kept, its workers gone; the rerun runs
+    only the rest and equals the whole run."""
     import signal
     out = tmp_path / "out"
     (tmp_path / "tmp").mkdir()
@@ -437,9 +455,15 @@ def test_ctrl_c_stops_the_sweep_in_one_line_and_a_rerun_finishes_it(tiny, local_
                            preexec_fn=_as_a_background_job if background else None)
     try:
         deadline = time.monotonic() + 240
-        while not (out / "results").exists() or not list((out / "results").rglob("*.npz")):
+        if how == "ctrl_c_while_the_workers_import":
+            def ready():
+                return _worker_importing(run.pid)
+        else:
+            def ready():
+                return (out / "results").exists() and list((out / "results").rglob("*.npz"))
+        while not ready():
             assert run.poll() is None and time.monotonic() < deadline, run.communicate()[1][-3000:]
-            time.sleep(0.05)
+            time.sleep(0.01)
         if background:
             os.kill(run.pid, signal.SIGTERM)      # `kill PID`: the sweep alone, it stops its workers
         else:
