@@ -128,7 +128,11 @@ def test_ctrl_c_while_the_pool_is_built_stops_the_pool(monkeypatch):
 
     monkeypatch.setattr(executor, "get_context", lambda method: Interrupted())
     before = set(_pool_threads())
-    with pytest.raises(KeyboardInterrupt):
-        list(LocalPool(2).run(square_or_die, range(4)))
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)     # whatever earlier tests left
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            list(LocalPool(2).run(square_or_die, range(4)))
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler if previous is None else previous)
     assert set(_pool_threads()) - before == set()
     assert multiprocessing.active_children() == []
