@@ -35,6 +35,7 @@ from typing import Callable, Iterable, Iterator
 SCHEDULER_RE = re.compile(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):([0-9]{1,5})")
 CONNECT_TIMEOUT_S = 20.0        # a scheduler that has not answered by then is not there
 WORKER_CHECK_S = 1.0            # how often the local pool looks for a worker that died
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)      # Ctrl-C, and `kill PID` of a background run
 
 
 class ExecutorError(RuntimeError):
@@ -61,15 +62,20 @@ def _hold_stop_signals(caught: list) -> Callable[[], None]:
     Ctrl-C that reaches the group while one still imports would raise KeyboardInterrupt there and
     print its traceback."""
     held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    stop_signals = (signal.SIGINT, signal.SIGTERM)
-    main = threading.current_thread() is threading.main_thread()     # handlers run in the main thread only
-    previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in stop_signals} if main else {}
+    previous = _set_handlers(dict.fromkeys(STOP_SIGNALS, lambda signum, frame: caught.append(signum)))
 
     def restore():
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        _set_handlers(previous)
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     return restore
+
+
+def _set_handlers(handlers: dict) -> dict:
+    """Install ``{signal: handler}``; returns the handlers those signals had.  Off the main thread
+    nothing changes: handlers run in the main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {s: signal.signal(s, handler) for s, handler in handlers.items()}
 
 
 def _start_worker(started):
@@ -218,9 +224,7 @@ def run_writing(ex, fn: Callable, jobs: list, write: Callable, desc: str, unit: 
     ``kill`` of a background sweep stop it cleanly."""
     from tqdm import tqdm
     done = 0
-    signals = (signal.SIGINT, signal.SIGTERM)
-    main = threading.current_thread() is threading.main_thread()
-    previous = {s: signal.signal(s, _stop) for s in signals} if main else {}
+    previous = _set_handlers(dict.fromkeys(STOP_SIGNALS, _stop))
     try:
         with tqdm(total=len(jobs), desc=desc, unit=unit, file=sys.stderr) as bar:
             for job, result in ex.run(fn, jobs):
@@ -235,8 +239,7 @@ def run_writing(ex, fn: Callable, jobs: list, write: Callable, desc: str, unit: 
               f"rerun the same command to resume", file=sys.stderr)
         raise SystemExit(128 + signum) from None
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        _set_handlers(previous)
     return done
 
 
