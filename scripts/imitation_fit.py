@@ -4,8 +4,10 @@ The policy drives 4-field fair episodes of phi_lambda under the running dual, as
 (the expert takes a step with --expert-prob).  Every step, each robot's action is scored against the
 clairvoyant's label: speeds, the cosine between them, and where the label's goal lies -- how far
 away, outside the robot's local crop, or closer than one pixel of the CNN's input (where the
-downsampled map cannot show which way it is).  One CSV row per environment and step, written as
-each environment finishes; a per-bucket table, OUT/imitation_fit.png, and key=value last line.
+downsampled map cannot show which way it is).  Every UNSEEN_EVERY steps it also measures where the
+label's information lies: how much of the true mass of each robot's Voronoi cell no one in reach
+has seen.  One CSV row per environment and step, written as each environment finishes; a per-bucket
+table, OUT/imitation_fit.png, and key=value last line.
 
     python scripts/imitation_fit.py --envs 4 --out runs/imitation_fit
 """
@@ -24,6 +26,7 @@ import numpy as np
 
 from robot_node.imitation import ExpertLabelledDriver, LabelledStep  # noqa: E402
 from robot_node.perception import goal_within_pixel, neighbour_pixels  # noqa: E402
+from world_sim.sensing import position_to_pixel  # noqa: E402
 from scripts.generate_dataset import make_env_config  # noqa: E402  (the same episodes as a DAgger round)
 from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 
@@ -31,10 +34,16 @@ from dual_coordinator.episode import Episode, EpisodeSetup  # noqa: E402
 # states the policy was trained on (issue 19's diagnosis).  The last two: how well the robot's own
 # information points to the label's goal -- the cosine between the way to the goal of its own map
 # and neighbours (the D-CVT goal) and the way to the label's, for goals within / beyond one pixel.
+# Where the label's information lies (``unseen_cell_mass``), every UNSEEN_EVERY steps (NaN between):
+# a pass over every pixel of the world per robot and hop count.
+INFORMATION_COLUMNS = ["cell_mass_unseen_own", "cell_mass_unseen_hop1", "cell_mass_unseen_hop2",
+                       "cell_mass_unseen_team", "crop_seen_zero_frac"]
+UNSEEN_EVERY = 10
 COLUMNS = ["env", "step", "expert_drives", "expert_speed_mps", "policy_speed_mps", "cosine", "error_mps",
            "goal_dist_mean_m", "goal_dist_median_m", "outside_crop_frac", "within_cnn_pixel_frac",
            "cosine_goal_within_pixel", "cosine_goal_beyond_pixel", "degree_mean", "degree_p90", "lambda_max",
-           "neighbour_shared_pixel_frac", "own_goal_cosine_within_pixel", "own_goal_cosine_beyond_pixel"]
+           "neighbour_shared_pixel_frac", "own_goal_cosine_within_pixel", "own_goal_cosine_beyond_pixel",
+           *INFORMATION_COLUMNS]
 
 
 def build_parser():
@@ -62,6 +71,13 @@ def check_args(args):
         raise SystemExit(f"--expert-prob must be in [0, 1) (the policy must drive), got {args.expert_prob}")
 
 
+def _nanmean(values: np.ndarray) -> float:
+    """The mean of the finite values; NaN, without numpy's warning, where there are none (no robot
+    qualifies, or a bucket without a step of the information columns)."""
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else float("nan")
+
+
 def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cosine of two (N, 2) arrays; NaN where either row is (nearly) zero."""
     na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
@@ -82,17 +98,66 @@ def step_row(env: int, s: LabelledStep, half_crop_m: float, cnn_pixel_m: float, 
     cos = cosines(e, p)
     own = cosines(own_goals_m - s.view.positions_m, offset) if own_goals_m is not None else np.full(len(e), np.nan)
 
-    def mean_of(values):            # NaN where no robot qualifies (nanmean over steps skips it)
-        values = values[np.isfinite(values)]
-        return float(values.mean()) if values.size else float("nan")
-
     near = goal_within_pixel(offset, cnn_pixel_m)
     degree = s.view.adjacency.sum(axis=1)
-    return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), mean_of(cos), np.linalg.norm(p - e, axis=1).mean(),
+    return [env, s.step, int(s.expert_drives), se.mean(), sp.mean(), _nanmean(cos),
+            np.linalg.norm(p - e, axis=1).mean(),
             dist.mean(), np.median(dist), np.mean(np.abs(offset).max(1) > half_crop_m), np.mean(near),
-            mean_of(cos[near]), mean_of(cos[~near]), degree.mean(), np.percentile(degree, 90),
+            _nanmean(cos[near]), _nanmean(cos[~near]), degree.mean(), np.percentile(degree, 90),
             float(np.max(s.view.field_weights)), shared_pixel_frac(s.view, comm_radius_m, nbr_px),
-            mean_of(own[near]), mean_of(own[~near])]
+            _nanmean(own[near]), _nanmean(own[~near])]
+
+
+def pixel_owners(intervals) -> np.ndarray:
+    """(rows, cols) robot index of every pixel, from the exact Voronoi row intervals (rows, N) each."""
+    lo, hi = intervals
+    row, robot = np.nonzero(hi >= lo)
+    order = np.lexsort((lo[row, robot], row))               # row-major, left to right within a row
+    counts = (hi - lo + 1)[row, robot][order]
+    per_row = np.bincount(row[order], weights=counts, minlength=lo.shape[0])
+    if not (per_row == per_row[0]).all():
+        raise ValueError("Voronoi intervals that do not tile the rows")
+    return np.repeat(robot[order], counts).reshape(lo.shape[0], -1)
+
+
+def unseen_cell_mass(view, phi_true: np.ndarray, resolution_m_per_px: float, local_map_px: int) -> list[float]:
+    """Where the label's information lies.  The label is the centroid of the robot's Voronoi cell on
+    the true phi_lambda (``phi_true``, (rows, cols)); returns the share of that cell's true mass on
+    pixels that the robot has not seen itself; that neither it nor its in-range neighbours have seen
+    (what one-hop messages could carry); the same within two hops; that no robot has seen (what no
+    controller that reads the robots' maps can know).  Means over the robots whose cell has mass.
+    Last, the share of the robot's local crop (inside the world) that it has seen with zero phi_lambda
+    on its own map: such pixels read like unseen ones in the CNN's importance channel."""
+    n = len(view.positions_m)
+    owner = pixel_owners(view.intervals).ravel()
+    by_robot = np.argsort(owner, kind="stable")
+    bounds = np.searchsorted(owner[by_robot], np.arange(n + 1))
+    phi = np.asarray(phi_true, np.float64).ravel()
+    seen = np.stack([m.seen.ravel() for m in view.robot_maps])           # (N, pixels)
+    team = seen.any(axis=0)
+    hop1 = view.adjacency.astype(bool) | np.eye(n, dtype=bool)
+    hop2 = (hop1.astype(np.int64) @ hop1.astype(np.int64)) > 0
+    shares = []
+    for i in range(n):
+        cell = by_robot[bounds[i]:bounds[i + 1]]
+        mass = phi[cell].sum()
+        if not mass > 0:
+            continue
+        row = [phi[cell][~seen[i, cell]].sum()]
+        for reach in (hop1[i], hop2[i]):
+            row.append(phi[cell][~seen[np.flatnonzero(reach)][:, cell].any(axis=0)].sum())
+        row.append(phi[cell][~team[cell]].sum())
+        shares.append(np.array(row) / mass)
+    size = view.robot_maps[0].seen.shape[0]
+    pixels = position_to_pixel(view.positions_m, resolution_m_per_px, size)
+    half = local_map_px // 2
+    seen_zero = []
+    for i, (c, r) in enumerate(pixels):
+        rows, cols = slice(max(r - half, 0), min(r + half, size)), slice(max(c - half, 0), min(c + half, size))
+        own = np.tensordot(view.field_weights, view.robot_maps[i].importance[:, rows, cols], 1)
+        seen_zero.append(float(((own == 0) & view.robot_maps[i].seen[rows, cols]).mean()))
+    mean_shares = np.mean(shares, axis=0).tolist() if shares else [float("nan")] * 4
+    return mean_shares + [float(np.mean(seen_zero))]
 
 
 def shared_pixel_frac(view, comm_radius_m: float, out_px: int) -> float:
@@ -123,14 +188,19 @@ def run_env(job) -> list:
     half_crop_m = cfg.sensing.local_map_px / 2 * m_per_px
     pixel_m = cnn_pixel_m(cfg)
     rows = []
+    setup = EpisodeSetup.make(cfg, seed=args.seed + env)
 
     def observe(s: LabelledStep):
+        info = [float("nan")] * len(INFORMATION_COLUMNS)
+        if s.step % UNSEEN_EVERY == 0:
+            phi = np.tensordot(s.view.field_weights, setup.world.fields, 1)
+            info = unseen_cell_mass(s.view, phi, m_per_px, cfg.sensing.local_map_px)
         rows.append(step_row(env, s, half_crop_m, pixel_m, cfg.comm.comm_radius_m, cfg.sensing.cnn_map_px,
-                             decentralized_goals(s.view, cfg)))
+                             decentralized_goals(s.view, cfg)) + info)
 
     driver = ExpertLabelledDriver(policy, args.expert_prob, np.random.default_rng(args.seed + env), observe,
                                   score_policy=True)
-    Episode(EpisodeSetup.make(cfg, seed=args.seed + env), driver).run(args.steps)
+    Episode(setup, driver).run(args.steps)
     return rows
 
 
@@ -140,7 +210,7 @@ def bucket_table(rows: np.ndarray, bucket: int, steps: int) -> list[dict]:
     for lo in range(0, steps, bucket):
         r = rows[(rows[:, col["step"]] >= lo) & (rows[:, col["step"]] < lo + bucket)]
         table.append({"steps": f"{lo}-{min(lo + bucket, steps) - 1}",
-                      **{c: float(np.nanmean(r[:, col[c]])) for c in COLUMNS[3:]}})
+                      **{c: _nanmean(r[:, col[c]]) for c in COLUMNS[3:]}})
     return table
 
 
@@ -149,7 +219,7 @@ def plot(table: list[dict], out: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     x = np.arange(len(table))
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a, b, d) = plt.subplots(1, 3, figsize=(16, 4))
     a.plot(x, [t["expert_speed_mps"] for t in table], "o-", label="|expert| (m/s)")
     a.plot(x, [t["policy_speed_mps"] for t in table], "o-", label="|policy| (m/s)")
     a.plot(x, [t["cosine"] for t in table], "o-", label="cosine(policy, expert)")
@@ -163,7 +233,13 @@ def plot(table: list[dict], out: Path):
     c.plot(x, [100 * t["within_cnn_pixel_frac"] for t in table], "s--", color="C3", label="goal within 1 CNN pixel (%)")
     c.set_ylim(0, 100)
     b.set_title("where the label's goal is")
-    for ax in (a, b):
+    for key, label in (("own", "by the robot"), ("hop1", "by it and its neighbours"),
+                       ("hop2", "within two hops"), ("team", "by any robot")):
+        d.plot(x, [100 * t[f"cell_mass_unseen_{key}"] for t in table], "o-", label=label)
+    d.set_ylim(0, 100)
+    d.set_title("true mass of the robot's cell not seen (%)")
+    d.legend(loc="upper right")
+    for ax in (a, b, d):
         ax.set_xticks(x, [t["steps"] for t in table], rotation=30)
         ax.set_xlabel("episode steps")
     a.legend(loc="lower left")
@@ -203,7 +279,10 @@ def main():
           f"goal_median_m_last={last['goal_dist_median_m']:.2f} "
           f"within_cnn_pixel_pct_last={100 * last['within_cnn_pixel_frac']:.1f} "
           f"outside_crop_pct={100 * np.mean(r[:, COLUMNS.index('outside_crop_frac')]):.2f} "
-          f"own_goal_cos_last_within_pixel={last['own_goal_cosine_within_pixel']:.3f}")
+          f"own_goal_cos_last_within_pixel={last['own_goal_cosine_within_pixel']:.3f} "
+          f"cell_mass_unseen_own_last={last['cell_mass_unseen_own']:.3f} "
+          f"cell_mass_unseen_hop1_last={last['cell_mass_unseen_hop1']:.3f} "
+          f"cell_mass_unseen_team_last={last['cell_mass_unseen_team']:.3f}")
 
 
 if __name__ == "__main__":

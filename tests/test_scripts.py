@@ -165,6 +165,53 @@ def test_imitation_fit_scores_a_policy_against_the_label(tmp_path):
     assert bad.returncode != 0 and "--expert-prob must be in [0, 1)" in bad.stderr
 
 
+def test_imitation_fit_finds_the_unseen_mass_of_each_cell_as_pixel_labelling_does():
+    from scripts.imitation_fit import pixel_owners, unseen_cell_mass
+    from world_sim.geometry import cell_intervals, to_pixel_units
+    from world_sim.sensing import ObservationMaps
+
+    rng = np.random.default_rng(7)
+    size, n = 24, 4
+    positions = rng.uniform(0, size, (n, 2))
+    # a chain 0 - 1 - 2 and robot 3 alone: robot 0's two hops reach robot 2, its one hop does not
+    adjacency = np.zeros((n, n), bool)
+    adjacency[0, 1] = adjacency[1, 0] = adjacency[1, 2] = adjacency[2, 1] = True
+    maps = []
+    for i in range(n):
+        m = ObservationMaps(2, size, 4)
+        m.seen[:] = rng.random((size, size)) < 0.4
+        m.importance[:] = rng.random((2, size, size)) * m.seen        # seen pixels hold what was seen ...
+        m.importance[:, :, :3] = 0.0                                   # ... and a seen-zero strip
+        maps.append(m)
+    lam = np.array([0.25, 0.75])
+    phi = rng.random((size, size))
+    phi[:5] = 0.0
+    intervals = cell_intervals(to_pixel_units(positions, 1.0), size, size)
+    view = type("View", (), {"positions_m": positions, "adjacency": adjacency, "robot_maps": maps,
+                             "field_weights": lam, "intervals": intervals})()
+
+    # pixel labelling: the nearest robot to each pixel centre
+    yy, xx = np.mgrid[0:size, 0:size]
+    centres = np.stack([xx + 0.5, yy + 0.5], -1)
+    owner = np.argmin(((centres[:, :, None, :] - positions) ** 2).sum(-1), axis=-1)
+    np.testing.assert_array_equal(pixel_owners(intervals), owner)
+    reach = {1: [[0, 1], [0, 1, 2], [1, 2], [3]], 2: [[0, 1, 2], [0, 1, 2], [0, 1, 2], [3]]}
+    want = []
+    for i in range(n):
+        cell = owner == i
+        unseen = [~maps[i].seen] + [~np.any([maps[j].seen for j in reach[h][i]], axis=0) for h in (1, 2)] \
+            + [~np.any([m.seen for m in maps], axis=0)]
+        want.append([phi[cell & u].sum() / phi[cell].sum() for u in unseen])
+    crop = []
+    for i, (c, r) in enumerate(np.floor(positions).astype(int)):
+        rows, cols = slice(max(r - 4, 0), min(r + 4, size)), slice(max(c - 4, 0), min(c + 4, size))
+        own = lam[0] * maps[i].importance[0] + lam[1] * maps[i].importance[1]
+        crop.append(((own == 0) & maps[i].seen)[rows, cols].mean())
+    got = unseen_cell_mass(view, phi, 1.0, local_map_px=8)
+    np.testing.assert_allclose(got, np.mean(want, axis=0).tolist() + [np.mean(crop)], rtol=1e-12)
+    assert got[0] >= got[1] >= got[2] >= got[3] and got[4] > 0       # more robots have seen more
+
+
 def test_takeover_rules_replace_the_part_of_the_action_they_name():
     from robot_node.imitation import takeover_velocity
     expert = np.array([[3.0, 4.0], [0.0, 2.0], [1.0, 0.0], [0.0, 0.0]])
