@@ -31,7 +31,9 @@ Writes OUT/bench.md and OUT/bench.json; the last line is key=value.
 
 --compare-viz runs each N with world_sim's /viz topics off and on (--viz-rate-hz, default 1 Hz),
 alternating off/on --repeats times in the same call, and reports the median steps/s of each and their
-ratio (on / off; 1.0 = no cost): viz_ratio_<N> on the last line.
+ratio (on / off; 1.0 = no cost): viz_ratio_<N> on the last line.  An "on" run has a viewer subscribed to
+/viz/markers and /viz/phi_lambda in its domain, as RViz or Foxglove would be: world_sim builds the /viz
+messages only for a subscriber.
 """
 from __future__ import annotations
 
@@ -42,12 +44,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
 import json
+import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from scripts import ros_env  # noqa: E402
 from scripts.swarm.exact import episode_difference  # noqa: E402
 from scripts.swarm.spec import LaunchSpec  # noqa: E402
 from world_sim.config import load_config  # noqa: E402
@@ -75,7 +80,8 @@ def _per_step(io: list, *keys) -> float:
 
 def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None, tag: str = "",
               beacons: str | None = None, config: str | None = None, node_services: str = "on",
-              discovery: str | None = None, packet_path: str | None = None) -> dict:
+              discovery: str | None = None, packet_path: str | None = None, env: dict | None = None) -> dict:
+    """One launch; ``env``: the launcher's environment (a domain of its own is claimed when it names none)."""
     discovery = discovery or args.discovery.split(",")[0]
     out = Path(args.out) / f"n{n}{tag}"
     # --overwrite: a rerun of the benchmark replaces its earlier runs
@@ -85,7 +91,7 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
                       node_services=None if node_services == "on" else node_services, packet_path=packet_path)
     t0 = time.monotonic()
     # One launcher process per run: each run's own domain claim and fork server.
-    r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal)
+    r = subprocess.run(spec.command(), capture_output=True, text=True, preexec_fn=set_parent_death_signal, env=env)
     if r.returncode != 0:
         raise SystemExit(f"bench_stack: launch_swarm.py failed for N={n} (code {r.returncode}):\n{r.stderr[-3000:]}")
     s = json.loads((out / "launch_summary.json").read_text())
@@ -136,13 +142,64 @@ def sized_config(cfg, n: int, out: Path):
     return cfg
 
 
+# A /viz viewer, as RViz or Foxglove would subscribe; on SIGTERM it prints how many messages it got.
+VIEWER = r"""
+import json, signal, rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from nav_msgs.msg import OccupancyGrid
+from visualization_msgs.msg import MarkerArray
+stop, got = [], {"/viz/markers": 0, "/viz/phi_lambda": 0}
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node("viz_viewer")
+q = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+for topic, kind in (("/viz/markers", MarkerArray), ("/viz/phi_lambda", OccupancyGrid)):
+    node.create_subscription(kind, topic, lambda m, t=topic: got.__setitem__(t, got[t] + 1), q)
+print("ready", flush=True)
+while not stop:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print(json.dumps(got), flush=True)
+node.destroy_node()
+rclpy.shutdown()
+import os; os._exit(0)
+"""
+
+
+def watched_run(n: int, args, model: str, tag: str) -> dict:
+    """bench_one with the viz on and a viewer subscribed in the run's domain."""
+    claim = ros_env.free_domain_id()
+    env = ros_env.ros_environment(claim)
+    viewer = subprocess.Popen([sys.executable, "-c", VIEWER], env=env, stdout=subprocess.PIPE, text=True,
+                              preexec_fn=set_parent_death_signal)
+    try:
+        if viewer.stdout.readline().strip() != "ready":
+            raise SystemExit(f"bench_stack: the /viz viewer did not start (code {viewer.poll()})")
+        row = bench_one(n, args, model, args.viz_rate_hz, tag, env=env)
+    finally:
+        viewer.send_signal(signal.SIGTERM)
+        try:
+            out, _ = viewer.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
+            out, _ = viewer.communicate()
+        claim.release()
+    lines = out.strip().splitlines()
+    row["viz_seen"] = json.loads(lines[-1]) if lines else {}
+    if not row["viz_seen"].get("/viz/markers"):
+        raise SystemExit(f"bench_stack: the /viz viewer got no markers in {tag[1:]} ({row['viz_seen']})")
+    return row
+
+
 def compare_viz(n: int, args, model: str) -> dict:
-    """Alternate viz off / on, so drift in the machine's load hits both alike."""
-    off, on = [], []
+    """Alternate viz off / on (watched), so drift in the machine's load hits both alike."""
+    off, on, seen = [], [], []
     for k in range(args.repeats):
         off.append(bench_one(n, args, model, 0.0, f"_viz_off_{k}")["steps_per_s"])
-        on.append(bench_one(n, args, model, args.viz_rate_hz, f"_viz_on_{k}")["steps_per_s"])
-    return {"robots": n, "off": off, "on": on, "off_median": float(np.median(off)),
+        row = watched_run(n, args, model, f"_viz_on_{k}")
+        on.append(row["steps_per_s"])
+        seen.append(row["viz_seen"])
+    return {"robots": n, "off": off, "on": on, "viz_seen": seen, "off_median": float(np.median(off)),
             "on_median": float(np.median(on)), "ratio": float(np.median(on) / np.median(off))}
 
 

@@ -97,6 +97,54 @@ def test_viz_state_takes_only_valid_weights_and_publishes_only_news(tmp_path):
     assert st.due()
 
 
+class _Publisher:
+    def __init__(self, topic):
+        self.topic, self.subscribers, self.sent = topic, 0, []
+
+    def get_subscription_count(self):
+        return self.subscribers
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+class _Node:
+    """What VizPublisher asks of its node: publishers it can count and read back."""
+    def __init__(self):
+        self.pubs = {}
+
+    def create_publisher(self, msg_type, topic, qos):
+        return self.pubs.setdefault(topic, _Publisher(topic))
+
+    def create_subscription(self, *args, **kwargs):
+        return None
+
+    def create_timer(self, *args, **kwargs):
+        return None
+
+
+def test_viz_builds_nothing_while_nobody_watches_and_the_latest_state_when_a_viewer_comes(tmp_path, monkeypatch):
+    from world_sim import viz_publisher
+    cfg = _cfg(tmp_path)
+    setup = EpisodeSetup.make(cfg)
+    node = _Node()
+    pub = viz_publisher.VizPublisher(node, cfg, setup.world.fields, BusRules.from_config(cfg, 7), RejectionLog(),
+                                     lambda fn: fn)
+    built = []
+    monkeypatch.setattr(viz_publisher, "markers", lambda *a: built.append(a[1].copy()) or markers(*a))
+    for step in range(3):
+        pub.on_state(SimpleNamespace(step=step, positions_m=setup.start_m + step, live=np.ones(5, bool)))
+        assert pub.publish() == []
+    assert built == [] and not any(p.sent for p in node.pubs.values())     # nobody watched: nothing built
+    node.pubs["/viz/phi_lambda"].subscribers = 1                          # a viewer of one topic comes
+    pub.publish()
+    assert len(built) == 1 and np.array_equal(built[0], setup.start_m + 2)    # the latest state
+    sent = {t: len(p.sent) for t, p in node.pubs.items()}
+    assert sent["/viz/markers"] == 1 and sent["/viz/field_0"] == sent["/viz/field_1"] == 1
+    pub.publish()
+    assert len(built) == 1                                                 # nothing new: nothing again
+
+
 PROBE = r"""
 import json, signal, sys
 import rclpy

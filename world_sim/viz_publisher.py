@@ -3,8 +3,9 @@
 Latched (transient-local, depth 1), frame ``world``, stamped with the simulation time of the state:
   /viz/phi_lambda, /viz/field_<m>   nav_msgs/OccupancyGrid (values 0..100, ``runtime.viz_cell_m``)
   /viz/markers                      visualization_msgs/MarkerArray (robots, ids, links, Voronoi, windows)
-A steady timer at ``runtime.viz_rate_hz`` publishes when the state or λ changed; the step path only
-stores the state, so the lockstep loop pays one array copy per step and the drawing once per period.
+A steady timer at ``runtime.viz_rate_hz`` publishes when the state or λ changed and a /viz topic has a
+subscriber (a viewer, or the bag); the step path only stores the state, so the lockstep loop pays one
+array copy per step and the drawing once per period, and nothing while nobody watches.
 """
 from __future__ import annotations
 
@@ -67,9 +68,15 @@ class VizPublisher:
             msg.colors = [_color(c) for c in m.colors]
         return msg
 
+    def watched(self) -> bool:
+        """Whether any /viz topic has a subscriber.  While none has, nothing is built (at 32 robots the
+        markers and Voronoi outlines were half of world_sim's main-thread CPU) and the state stays due,
+        so a viewer that starts later gets the latest picture at the next tick."""
+        return any(p.get_subscription_count() for p in (self.pub_markers, self.pub_phi, *self.pub_fields))
+
     def publish(self) -> list:
         st = self.state
-        if not st.due():
+        if not self.watched() or not st.due():
             return []
         sec, nanosec = stamp_of_step(st.step, self.cfg.dynamics.dt_s)
         stamp = Time(sec=sec, nanosec=nanosec)
