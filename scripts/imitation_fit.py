@@ -134,27 +134,25 @@ def unseen_cell_mass(view, phi_true: np.ndarray, resolution_m_per_px: float, loc
     bounds = np.searchsorted(owner[by_robot], np.arange(n + 1))
     phi = np.asarray(phi_true, np.float64).ravel()
     seen = np.stack([m.seen.ravel() for m in view.robot_maps])           # (N, pixels)
-    team = seen.any(axis=0)
     hop1 = view.adjacency.astype(bool) | np.eye(n, dtype=bool)
     hop2 = (hop1.astype(np.int64) @ hop1.astype(np.int64)) > 0
     shares = []
     for i in range(n):
         cell = by_robot[bounds[i]:bounds[i + 1]]
-        mass = phi[cell].sum()
+        phi_cell, seen_cell = phi[cell], seen[:, cell]                    # every robot's view of cell i
+        mass = phi_cell.sum()
         if not mass > 0:
             continue
-        row = [phi[cell][~seen[i, cell]].sum()]
-        for reach in (hop1[i], hop2[i]):
-            row.append(phi[cell][~seen[np.flatnonzero(reach)][:, cell].any(axis=0)].sum())
-        row.append(phi[cell][~team[cell]].sum())
-        shares.append(np.array(row) / mass)
+        unseen = [~seen_cell[i], ~seen_cell[hop1[i]].any(axis=0), ~seen_cell[hop2[i]].any(axis=0),
+                  ~seen_cell.any(axis=0)]
+        shares.append(np.array([phi_cell[u].sum() for u in unseen]) / mass)
     size = view.robot_maps[0].seen.shape[0]
     pixels = position_to_pixel(view.positions_m, resolution_m_per_px, size)
     half = local_map_px // 2
     seen_zero = []
     for i, (c, r) in enumerate(pixels):
         rows, cols = slice(max(r - half, 0), min(r + half, size)), slice(max(c - half, 0), min(c + half, size))
-        own = np.tensordot(view.field_weights, view.robot_maps[i].importance[:, rows, cols], 1)
+        own = view.robot_maps[i].weighted(view.field_weights, rows, cols)
         seen_zero.append(float(((own == 0) & view.robot_maps[i].seen[rows, cols]).mean()))
     mean_shares = np.mean(shares, axis=0).tolist() if shares else [float("nan")] * 4
     return mean_shares + [float(np.mean(seen_zero))]
