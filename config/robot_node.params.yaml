@@ -32,6 +32,7 @@
       fine_map_px: 0            # > 0: a full-resolution crop as 2 more CNN channels (6-channel model)
     comm:
       comm_radius_m: 256.0      # beacon / GNN range
+      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
     dynamics:
       max_speed_m_per_s: 1.0
       dt_s: 0.5

@@ -32,6 +32,7 @@
       sensor_window_px: 64      # each robot's observation window
     comm:
       comm_radius_m: 256.0      # announced in /world/info
+      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
     dynamics:
       max_speed_m_per_s: 1.0    # commands are clipped to it
       dt_s: 0.5

@@ -11,7 +11,8 @@ Per step t (announced on /world/tick) the robot:
 
   1. beacon round: publishes its position and collects every live robot's beacon; its neighbours
      are those within r_c (``neighbour_set``), its /<peer>/gnn subscriptions those within
-     r_c + margin (margin = 2 v_max dt: a peer beyond it cannot be in range at the next step);
+     r_c + margin (``subscription_margin_m``: lead steps x 2 v_max dt, so a peer beyond it cannot be
+     in range for that many steps, and DDS has matched the subscription by then);
   2. takes the field weights for step t (``weights_for_step``: in lockstep it waits for the update
      due at multiples of T; after ``dual_wait_s`` it keeps the last weights);
   3. acts: dcvt = ``controllers.decentralized_goal`` + ``world.goal_velocity``; lpac = perception
@@ -36,7 +37,7 @@ import numpy as np
 
 from world_sim import bus_validation as bv
 from world_sim import wire
-from world_sim.config import Config
+from world_sim.config import Config, subscription_margin_m
 from world_sim.effects import LogLine
 from world_sim.sensing import Observation, ObservationMaps
 from world_sim.beacon_cells import BeaconGrid, expected_peers
@@ -176,7 +177,7 @@ class RobotCore:
         self.lockstep, self.external_pose = rt.lockstep, robot in rt.external_robots
         self.trace_inputs = trace_inputs
         self.r_c = cfg.comm.comm_radius_m
-        self.margin = 2.0 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+        self.margin = subscription_margin_m(cfg)
         self.period = cfg.dual.period_steps
         self.loss_rng = np.random.default_rng([rt.loss_seed, robot])
         self.mode = MODE_DELAYED if rt.gnn_mode == "delayed" else MODE_EXACT

@@ -49,8 +49,9 @@ def subscription_targets(own_id: int, own_pos: np.ndarray, positions: dict[int, 
                          comm_radius_m: float, margin_m: float, live=None) -> set[int]:
     """Peers within r_c + margin: the only ones whose GNN topic a robot may subscribe to.
 
-    With margin = 2 v_max dt, a peer beyond it now cannot be within r_c at the next step (both move
-    at most v_max dt), so a subscription created at step t is in place before it can be needed.
+    With margin >= 2 v_max dt, a peer beyond it now cannot be within r_c at the next step (both move
+    at most v_max dt), so a subscription created at step t is in place before it can be needed; the
+    config's margin (``subscription_margin_m``) is several such steps, so that DDS has also matched it.
     """
     reach = comm_radius_m + margin_m
     p = np.asarray(own_pos, np.float64)

@@ -7,7 +7,7 @@ import pytest
 
 from robot_node.gnn_exchange import neighbour_set, subscription_targets
 from world_sim.beacon_cells import BeaconGrid, expected_peers
-from world_sim.config import load_config
+from world_sim.config import load_config, subscription_margin_m
 from world_sim.world import comm_adjacency
 
 
@@ -28,7 +28,7 @@ def test_every_peer_in_range_is_waited_for(size_m, n, on_borders):
     cfg = load_config(None, {"world.size_m": size_m, "robots.num_robots": n})
     grid = BeaconGrid.from_config(cfg)
     r_c = cfg.comm.comm_radius_m
-    margin = 2 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    margin = subscription_margin_m(cfg)
     assert grid.cell_m == r_c + margin
     rng = np.random.default_rng(int(size_m) + n)
     for trial in range(25):

@@ -9,7 +9,7 @@ import torch
 from robot_node.gnn_exchange import (MODE_DELAYED, DelayedExchange, GnnExchange, Packet, neighbour_set,
                                      subscription_targets)
 from robot_node.lpac import LpacPolicy, delayed_forward, delayed_staged_forward, staged_forward
-from world_sim.config import load_config
+from world_sim.config import ConfigError, load_config, subscription_margin_m
 from world_sim.weights_timing import weights_for_step
 from world_sim.world import comm_adjacency
 
@@ -159,6 +159,30 @@ def test_neighbour_and_subscription_sets():
     adj = comm_adjacency(p, 96.0)
     for i in range(5):
         assert neighbour_set(i, p[i], pos, 96.0) == np.flatnonzero(adj[i]).tolist()
+
+
+@pytest.mark.parametrize("lead", [1, 12])
+def test_a_peer_closing_at_full_speed_is_subscribed_lead_steps_before_it_is_in_range(lead):
+    """comm.subscription_lead_steps: DDS gets that many steps to match a new /<peer>/gnn subscription (a
+    transient-local late joiner can wait up to a heartbeat period, 3 s, for the history) before the
+    peer's first packet is needed.  Two robots head for each other at full speed from beyond the margin."""
+    cfg = load_config(None, {"comm.subscription_lead_steps": lead})
+    r_c, v = cfg.comm.comm_radius_m, cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    margin = subscription_margin_m(cfg)
+    assert margin == lead * 2 * v
+    a, b = np.array([0.0, 0.0]), np.array([r_c + margin + 3.7 * v, 0.0])
+    subscribed_at = in_range_at = None
+    for step in range(2 * lead + 10):
+        pos = {0: a, 1: b}
+        if subscribed_at is None and subscription_targets(0, a, pos, r_c, margin) == {1}:
+            subscribed_at = step
+        if in_range_at is None and neighbour_set(0, a, pos, r_c) == [1]:
+            in_range_at = step
+        a, b = a + [v, 0.0], b - [v, 0.0]
+    assert subscribed_at is not None and in_range_at is not None
+    assert in_range_at - subscribed_at >= lead
+    with pytest.raises(ConfigError, match="subscription_lead_steps"):
+        load_config(None, {"comm.subscription_lead_steps": 0})
 
 
 def test_weights_for_step():

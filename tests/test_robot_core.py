@@ -310,7 +310,8 @@ def test_lockstep_waits_for_the_due_dual_update_and_the_wait_timeout_keeps_the_l
 
 
 def test_beacon_cells_wait_only_for_the_robots_in_the_block():
-    sw = Swarm(_cfg(), robots=(0, 1))            # robot 2 is live but silent, two cells away
+    # robot 2 is live but silent, two cells away (97 m cells: a one-step subscription lead)
+    sw = Swarm(_cfg(**{"comm.subscription_lead_steps": 1}), robots=(0, 1))
     sw.start()
     sw.world_step(0, START)
     assert list(sw.commands(0)) == [0] and sw.traces(0)[0]["neighbours"] == [1]
@@ -344,7 +345,8 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_with_doubling_gaps():
     was never matched by one reader in its block) is re-created after renew_after_s of the wait, then
     after 3x and 7x (each renewal restarts matching), so discovery runs again; once the beacon comes,
     the step goes on."""
-    cfg = _cfg(**{"runtime.renew_after_s": 2.0})
+    lead1 = {"comm.subscription_lead_steps": 1}      # 97 m cells
+    cfg = _cfg(**{"runtime.renew_after_s": 2.0}, **lead1)
     rt = cfg.runtime
     assert rt.round_timeout_s == 5.0
     sw = Swarm(cfg, robots=(0, 1))               # robot 2 is live and in robot 0's block, but silent
@@ -377,7 +379,7 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_with_doubling_gaps():
     assert of(sw.effects[1], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(cells=frozenset({4}))]
     assert sw.traces(1)[1]["dropped"]["beacon_timeout"] == 2 and sw.traces(1)[1]["neighbours"] == [0]
     # renew_after_s 0: never
-    quiet = Swarm(_cfg(**{"runtime.renew_after_s": 0.0}), robots=(0, 1))
+    quiet = Swarm(_cfg(**{"runtime.renew_after_s": 0.0}, **lead1), robots=(0, 1))
     quiet.start()
     quiet.world_step(0, pos)
     quiet.timer(rt.first_round_timeout_s + 1)

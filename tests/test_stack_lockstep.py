@@ -22,7 +22,7 @@ import pytest
 
 from tests.stack_helpers import N, REPO, SMALL, STEPS, _alive, _check_hygiene, _interrupt, _launch, _leaked_shm, _shm, _traces  # noqa: F401
 from scripts import ros_env  # noqa: E402
-from world_sim.config import load_config  # noqa: E402
+from world_sim.config import load_config, subscription_margin_m  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]     # real processes over DDS
 
@@ -87,7 +87,7 @@ def test_lockstep_dcvt_equals_in_process_episode(tmp_path, small_config):
     np.testing.assert_array_equal(ros_lam, ref_lam)
     # Its robots kept their GNN subscriptions to the peers within r_c + margin as they moved.
     tr = _traces(out)
-    margin = 2 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    margin = subscription_margin_m(cfg)
     changes = _check_subscriptions(tr, ros_pos, cfg.comm.comm_radius_m, margin, STEPS)
     assert changes > 0, "no robot moved in or out of another's range: subscription changes untested"
     # The CSV has the in-process runner's columns, and the plot exists.
@@ -124,7 +124,7 @@ def test_lpac_decentralized_equals_batched_and_in_range_only(tmp_path, small_con
     policy = LpacPolicy.load(model, cfg)
     tr = _traces(out)
     r_c = cfg.comm.comm_radius_m
-    margin = 2 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    margin = subscription_margin_m(cfg)
     rounds = cfg.model.gnn_layers * cfg.model.gnn_hops
     positions = np.array([[tr[i][t]["pos"] for i in range(N)] for t in range(steps)])
     sub_changes = _check_subscriptions(tr, positions, r_c, margin, steps)

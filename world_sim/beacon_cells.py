@@ -1,7 +1,7 @@
 """Spatially partitioned beacons: a robot hears only the robots that can be in range.
 
-The world is cut into square cells of side ``cell_m >= r_c + margin`` (margin = 2 v_max dt, the GNN
-subscriptions' margin).  Each step world_sim's tick lists the cell of every live robot (from the
+The world is cut into square cells of side ``cell_m >= r_c + margin`` (the GNN subscriptions' margin,
+``config.subscription_margin_m``).  Each step world_sim's tick lists the cell of every live robot (from the
 positions it publishes); robot j publishes its beacon on the topic of its cell, and robot i subscribes
 to the 3 x 3 block of cells around its own and waits for the beacons of exactly the live robots the
 tick places in that block.  Exact: a peer within r_c + margin of robot i lies within one cell side of
@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .config import Config
+from .config import Config, subscription_margin_m
 
 TOPIC = "/swarm/beacon/cell_{col}_{row}"
 
@@ -31,8 +31,7 @@ class BeaconGrid:
 
     @classmethod
     def from_config(cls, cfg: Config) -> "BeaconGrid":
-        margin_m = 2.0 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
-        return cls(cfg.world.size_m, cfg.comm.comm_radius_m + margin_m)
+        return cls(cfg.world.size_m, cfg.comm.comm_radius_m + subscription_margin_m(cfg))
 
     def cells_of(self, positions_m: np.ndarray) -> np.ndarray:
         """Cell index (row * cols + col) of each position; positions on or past the far edge (or

@@ -70,6 +70,11 @@ class SensingConfig:
 class CommConfig:
     comm_radius_m: float = _f(256.0, "paper, Fig. comm_radius: 256 of the studied 192/256/320", lo=0.0,
                               lo_open=True)
+    subscription_lead_steps: int = _f(12, "choice (issue 16, measured): a robot subscribes to a peer's GNN topic "
+                                      "this many steps of closing at full speed before the peer can be in range, "
+                                      "so DDS has matched the pair (up to the 3 s heartbeat period) before its "
+                                      "first packet is needed; 1 = the least that stays exact "
+                                      "(docs/ros_stack.md, 'Subscription lead')", lo=1)
 
 
 @dataclass(frozen=True)
@@ -227,6 +232,12 @@ class Config:
                 raise ConfigError(f"unknown config key '{path}'")
             data[section][key] = value
         return config_from_dict(data)
+
+
+def subscription_margin_m(cfg: Config) -> float:
+    """How far beyond r_c a robot holds GNN subscriptions (and the beacon cells reach): lead steps of two
+    robots closing at full speed (2 v_max dt each), so a peer beyond it cannot be in range sooner."""
+    return cfg.comm.subscription_lead_steps * 2.0 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
 
 
 def _type_ok(expected: type, value: Any) -> bool:
