@@ -28,11 +28,11 @@
     one after its first `depth` samples) adds a HEARTBEAT to each DATA, and every reader answers with
     an ACKNACK: on an 8-robot LPAC run 0.89 heartbeats and 0.46 acknacks per DATA, 27% of all
     datagrams. Without it the writers send their periodic heartbeat (every 3 s, Fast DDS's default),
-    and a lost sample is repaired within that period instead of at the next write. A new late-joining
-    reader can wait as long for a transient-local writer's history, so robots subscribe to a peer's GNN
-    topic comm.subscription_lead_steps steps ahead (docs/ros_stack.md, "Subscription lead"). 32 robots, exact
+    and a lost sample is repaired within that period instead of at the next write. 32 robots, exact
     LPAC: the DDS threads' CPU per robot-step fell from 7.1-9.8 to 4.0-4.8 ms (docs/ros_stack.md,
-    "Heartbeats"); a 0.5 s period gave most of that back (6.4 and 7.4 ms, two runs).
+    "Heartbeats"); a 0.5 s period gave most of that back (6.4 and 7.4 ms, two runs). A new late-joining
+    reader can wait as long for a transient-local writer's history, so robots subscribe to a peer's
+    GNN topic runtime.subscription_lead_steps steps ahead (docs/ros_stack.md, "Subscription lead").
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

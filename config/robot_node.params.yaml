@@ -32,7 +32,6 @@
       fine_map_px: 0            # > 0: a full-resolution crop as 2 more CNN channels (6-channel model)
     comm:
       comm_radius_m: 256.0      # beacon / GNN range
-      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
     dynamics:
       max_speed_m_per_s: 1.0
       dt_s: 0.5
@@ -62,6 +61,7 @@
     # -- how the robot runs ------------------------------------------------------------------
     runtime:
       beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic
+      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
       lockstep: true            # world_sim waits for every live robot's command each step
       round_timeout_s: 5.0      # a GNN round gives up on a silent peer after this
       first_round_timeout_s: 120.0

@@ -32,7 +32,6 @@
       sensor_window_px: 64      # each robot's observation window
     comm:
       comm_radius_m: 256.0      # announced in /world/info
-      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
     dynamics:
       max_speed_m_per_s: 1.0    # commands are clipped to it
       dt_s: 0.5
@@ -50,6 +49,7 @@
     # -- how the world steps -----------------------------------------------------------------
     runtime:
       beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic
+      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
       lockstep: true            # wait for every live robot's command (bit-exact runs); false = real time
       rate_hz: 2.0              # real-time stepping rate (lockstep false)
       max_rate_hz: 0.0          # lockstep: no faster than this; 0 = as fast as the robots answer

@@ -163,10 +163,10 @@ def test_neighbour_and_subscription_sets():
 
 @pytest.mark.parametrize("lead", [1, 12])
 def test_a_peer_closing_at_full_speed_is_subscribed_lead_steps_before_it_is_in_range(lead):
-    """comm.subscription_lead_steps: DDS gets that many steps to match a new /<peer>/gnn subscription (a
+    """runtime.subscription_lead_steps: DDS gets that many steps to match a new /<peer>/gnn subscription (a
     transient-local late joiner can wait up to a heartbeat period, 3 s, for the history) before the
     peer's first packet is needed.  Two robots head for each other at full speed from beyond the margin."""
-    cfg = load_config(None, {"comm.subscription_lead_steps": lead})
+    cfg = load_config(None, {"runtime.subscription_lead_steps": lead})
     r_c, v = cfg.comm.comm_radius_m, cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
     margin = subscription_margin_m(cfg)
     assert margin == lead * 2 * v
@@ -182,7 +182,7 @@ def test_a_peer_closing_at_full_speed_is_subscribed_lead_steps_before_it_is_in_r
     assert subscribed_at is not None and in_range_at is not None
     assert in_range_at - subscribed_at >= lead
     with pytest.raises(ConfigError, match="subscription_lead_steps"):
-        load_config(None, {"comm.subscription_lead_steps": 0})
+        load_config(None, {"runtime.subscription_lead_steps": 0})
 
 
 def test_weights_for_step():

@@ -311,7 +311,7 @@ def test_lockstep_waits_for_the_due_dual_update_and_the_wait_timeout_keeps_the_l
 
 def test_beacon_cells_wait_only_for_the_robots_in_the_block():
     # robot 2 is live but silent, two cells away (97 m cells: a one-step subscription lead)
-    sw = Swarm(_cfg(**{"comm.subscription_lead_steps": 1}), robots=(0, 1))
+    sw = Swarm(_cfg(**{"runtime.subscription_lead_steps": 1}), robots=(0, 1))
     sw.start()
     sw.world_step(0, START)
     assert list(sw.commands(0)) == [0] and sw.traces(0)[0]["neighbours"] == [1]
@@ -345,7 +345,7 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_with_doubling_gaps():
     was never matched by one reader in its block) is re-created after renew_after_s of the wait, then
     after 3x and 7x (each renewal restarts matching), so discovery runs again; once the beacon comes,
     the step goes on."""
-    lead1 = {"comm.subscription_lead_steps": 1}      # 97 m cells
+    lead1 = {"runtime.subscription_lead_steps": 1}      # 97 m cells
     cfg = _cfg(**{"runtime.renew_after_s": 2.0}, **lead1)
     rt = cfg.runtime
     assert rt.round_timeout_s == 5.0

@@ -70,11 +70,6 @@ class SensingConfig:
 class CommConfig:
     comm_radius_m: float = _f(256.0, "paper, Fig. comm_radius: 256 of the studied 192/256/320", lo=0.0,
                               lo_open=True)
-    subscription_lead_steps: int = _f(12, "choice (issue 16, measured): a robot subscribes to a peer's GNN topic "
-                                      "this many steps of closing at full speed before the peer can be in range, "
-                                      "so DDS has matched the pair (up to the 3 s heartbeat period) before its "
-                                      "first packet is needed; 1 = the least that stays exact "
-                                      "(docs/ros_stack.md, 'Subscription lead')", lo=1)
 
 
 @dataclass(frozen=True)
@@ -175,6 +170,11 @@ class RuntimeConfig:
                                    lo=0.0, lo_open=True, hi=86400.0)
     run_id: int = _f(0, "choice: the launch's random run identity; 0 = bound at the first valid WorldInfo",
                      lo=0, hi=2**63 - 1)
+    subscription_lead_steps: int = _f(12, "choice (issue 16, measured): a robot subscribes to a peer's GNN topic "
+                                      "this many steps of closing at full speed before the peer can be in range, "
+                                      "so DDS has matched the pair (up to the 3 s heartbeat period) before its "
+                                      "first packet is needed; 1 = the least that stays exact "
+                                      "(docs/ros_stack.md, 'Subscription lead')", lo=1)
     beacon_mode: str = _f("cells", "choice: beacons on the topic of the sender's cell, heard by the 3 x 3 block "
                           "around it (world_sim/beacon_cells.py); all = one topic for every robot",
                           choices=("cells", "all"))
@@ -237,7 +237,7 @@ class Config:
 def subscription_margin_m(cfg: Config) -> float:
     """How far beyond r_c a robot holds GNN subscriptions (and the beacon cells reach): lead steps of two
     robots closing at full speed (2 v_max dt each), so a peer beyond it cannot be in range sooner."""
-    return cfg.comm.subscription_lead_steps * 2.0 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
+    return cfg.runtime.subscription_lead_steps * 2.0 * cfg.dynamics.max_speed_m_per_s * cfg.dynamics.dt_s
 
 
 def _type_ok(expected: type, value: Any) -> bool:
