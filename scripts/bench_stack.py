@@ -15,6 +15,7 @@ the same config: the cost of a step does not depend on the weights) and reports:
                 tick, pose, observation, dual weights) and sent (beacon, packets, command), from the traces
   CPU           per step: world_sim's and a robot's (median; all threads, and its main thread alone:
                 the rest is DDS's threads)
+  stalled steps steps whose slowest robot took over 4x the median of those, and the slowest one (s)
   equals Episode  the run against the in-process Episode, bit for bit (positions, costs, lambda; LPAC
                 computed robot by robot as the nodes do: scripts/swarm/exact.py)
 --beacons cells,all runs each N with the partitioned beacons and with the old all-to-all topic in the
@@ -60,7 +61,7 @@ from world_sim.ros_common import set_parent_death_signal  # noqa: E402
 
 
 def _traces(out: Path, n: int):
-    rounds, beacons, degrees, io = [], [], [], []
+    rounds, beacons, degrees, io, slowest = [], [], [], [], {}
     for i in range(n):
         for line in (out / f"robot_{i}.trace.jsonl").read_text().splitlines():
             r = json.loads(line)
@@ -70,7 +71,20 @@ def _traces(out: Path, n: int):
             beacons.append(r["beacon_s"])
             degrees.append(len(r["neighbours"]))
             io.append(r.get("io", {}))
-    return np.array(rounds), np.array(beacons), np.array(degrees), io
+            slowest[r["step"]] = max(slowest.get(r["step"], 0.0), r.get("step_s", 0.0))
+    return np.array(rounds), np.array(beacons), np.array(degrees), io, slowest
+
+
+STALL_FACTOR = 4.0      # a step whose slowest robot took this many times the median step has stalled
+
+
+def stalls(slowest_by_step: dict) -> tuple[int, float]:
+    """Stalled steps (the slowest robot's step over STALL_FACTOR x the median of those) and the slowest
+    step (s): a median rate hides a few steps that wait seconds (docs/ros_stack.md, 'Subscription lead')."""
+    t = np.array(list(slowest_by_step.values()), np.float64)
+    if t.size == 0:
+        return 0, float("nan")
+    return int((t > STALL_FACTOR * np.median(t)).sum()), float(t.max())
 
 
 def _per_step(io: list, *keys) -> float:
@@ -95,7 +109,8 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
     if r.returncode != 0:
         raise SystemExit(f"bench_stack: launch_swarm.py failed for N={n} (code {r.returncode}):\n{r.stderr[-3000:]}")
     s = json.loads((out / "launch_summary.json").read_text())
-    rounds, beacon_s, degrees, io = _traces(out, n)
+    rounds, beacon_s, degrees, io, slowest = _traces(out, n)
+    stalled, slowest_s = stalls(slowest)
     mem = s["memory_kib"]
     cpu = s["cpu_ms_per_step"]
     robot_rss = [mem[f"robot_{i}"].get("rss_kib", np.nan) for i in range(n)]
@@ -104,6 +119,7 @@ def bench_one(n: int, args, model: str | None, viz_rate_hz: float | None = None,
            "round_median_ms": float(np.median(rounds) * 1e3) if len(rounds) else None,
            "round_p99_ms": float(np.percentile(rounds, 99) * 1e3) if len(rounds) else None,
            "beacon_median_ms": float(np.median(beacon_s) * 1e3), "beacons": beacons or "config",
+           "stalled_steps": stalled, "slowest_step_s": slowest_s,
            "node_services": node_services, "label": tag[1:] or (beacons or "config"),
            "packet_path": packet_path or "config",
            "beacons_in_per_step": _per_step(io, "beacons_in"),
@@ -302,8 +318,9 @@ def main():
     lines = ["| robots | beacons | node services | discovery | steps/s | round median / p99 (ms) | beacon median (ms) | "
              "mean degree | "
              "beacons in / msgs in / msgs out per robot-step | discovery (s) | CPU per step: world_sim / robot "
-             "all threads / robot main (ms) | cores busy | robot PSS (MiB) | total PSS (MiB) | equals Episode |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "all threads / robot main (ms) | cores busy | stalled steps / slowest (s) | robot PSS (MiB) | "
+             "total PSS (MiB) | equals Episode |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def f(v, fmt=".1f"):
         return "-" if v is None else format(v, fmt)
@@ -314,7 +331,7 @@ def main():
                      f"{r['beacons_in_per_step']:.1f} / {r['msgs_in_per_step']:.1f} / {r['msgs_out_per_step']:.1f} | "
                      f"{r['discovery_s']:.1f} | {r['world_sim_cpu_ms_per_step']:.0f} / "
                      f"{r['robot_cpu_ms_per_step']:.0f} / {r['robot_main_cpu_ms_per_step']:.0f} | "
-                     f"{r['cpu_busy']:.0%} | "
+                     f"{r['cpu_busy']:.0%} | {r['stalled_steps']} / {r['slowest_step_s']:.2f} | "
                      f"{r['robot_pss_mib']:.0f} | {r['total_pss_mib']:.0f} | {'yes' if r['exact'] else 'no'} |")
     comparison = path_comparison(rows, sizes) if len(paths) > 1 else None
     if comparison:

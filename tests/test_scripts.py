@@ -503,3 +503,14 @@ def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint
     wrong = subprocess.run([sys.executable, *train[:2], str(data4), train[3], str(tmp_path / "r6"), *train[5:],
                             "--config", str(multiscale)], cwd=ROOT, capture_output=True, text=True)
     assert wrong.returncode != 0 and "the shards' inputs have [4] channels, the config's network takes 6" in wrong.stderr
+
+
+def test_bench_stack_counts_the_steps_whose_slowest_robot_waited():
+    from scripts.bench_stack import stalls
+    steady = {t: 0.2 + 0.01 * (t % 5) for t in range(1, 60)}
+    assert stalls(steady) == (0, max(steady.values()))
+    waited = dict(steady) | {17: 2.1, 40: 0.95}          # one GNN round waiting for a new peer's history
+    assert stalls(waited) == (2, 2.1)
+    assert stalls(dict(steady) | {17: 0.7}) == (0, 0.7)  # under 4x the median step: not a stall
+    n, slowest = stalls({})
+    assert n == 0 and np.isnan(slowest)
