@@ -1,10 +1,10 @@
 """Spatially partitioned beacons: a robot hears only the robots that can be in range.
 
-The world is cut into square cells of side ``cell_m >= r_c + margin`` (the GNN subscriptions' margin,
-``config.subscription_margin_m``).  Each step world_sim's tick lists the cell of every live robot (from the
-positions it publishes); robot j publishes its beacon on the topic of its cell, and robot i subscribes
-to the 3 x 3 block of cells around its own and waits for the beacons of exactly the live robots the
-tick places in that block.  Exact: a peer within r_c + margin of robot i lies within one cell side of
+The world is cut into square cells of side ``cell_m >= r_c + margin`` (the GNN subscriptions'
+margin, ``config.subscription_margin_m``).  Each step world_sim's tick lists the cell of every live
+robot (from the positions it publishes); robot j publishes its beacon on the topic of its cell, and
+robot i subscribes to the 3 x 3 block of cells around its own and waits for the beacons of exactly the
+live robots the tick places in that block.  Exact: a peer within r_c + margin of robot i lies within one cell side of
 it, hence in the block, so i hears every neighbour (and every GNN subscription target) and nothing
 else it needs.  Messages per robot per step then follow the local density (about 9 cell areas), not N.
 
