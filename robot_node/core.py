@@ -194,7 +194,7 @@ class RobotCore:
         self.grid = BeaconGrid.from_config(cfg) if rt.beacon_mode == "cells" else None
         self.beacon_cells: frozenset = frozenset()   # cells subscribed to (beacon_mode cells)
         self.beacon_cells_step = -1                  # the step they last changed at
-        self.renew_since, self.renew_count = None, 0  # the wait being renewed in, renewals so far
+        self.renew_since, self.renew_count = None, 0  # the wait being renewed in, schedule slots passed
         self.renew_logged_step: int | None = None
         self.rejections = bv.RejectionLog()
         self.dropped: Counter = Counter()
@@ -479,7 +479,7 @@ class RobotCore:
             limit = rt.first_round_timeout_s if first or self.beacon_cells_step == self.cur else rt.round_timeout_s
             heard = self.beacons.get(self.cur, {})
             missing = [j for j in self._expected_beacons(self.cur) if j not in heard]
-            if not first and missing and self._renew_due(now, self.phase_t0):
+            if missing and self._renew_due(now, self.phase_t0, first):
                 if self.grid is None:
                     cells = frozenset({None})                                   # the one beacon topic
                 else:
@@ -505,7 +505,7 @@ class RobotCore:
             # A link whose subscription has not matched yet is still being discovered: wait longer.
             unmatched = [j for j in self.exchange.missing() if j in self.subs and discovery.gnn.get(j, 0) == 0]
             limit = rt.first_round_timeout_s if unmatched else rt.packet_timeout_s
-            if unmatched and not first and self._renew_due(now, self.round_t0):
+            if unmatched and self._renew_due(now, self.round_t0, first):
                 self._renew(RenewSubscriptions(peers=frozenset(unmatched)),
                             f"GNN links {unmatched} not matched (layer {self.exchange.layer} hop {self.exchange.hop})")
             if now - self.round_t0 > limit:
@@ -523,14 +523,16 @@ class RobotCore:
         self._advance(now)
         return self._done()
 
-    def _renew_due(self, now: float, since: float) -> bool:
+    def _renew_due(self, now: float, since: float, first: bool) -> bool:
         """After renew_after_s of a wait (``since``: the phase's or the round's start), then 3x, 7x, ...:
-        each renewal restarts DDS matching, so the gaps double to let a slow match finish."""
+        each renewal restarts DDS matching, so the gaps double to let a slow match finish.  A first
+        step starts at 3x: every reader is new then and matching is slowest, but one that DDS never
+        matches must still be renewed before the launcher's 60 s no-progress limit."""
         after = self.cfg.runtime.renew_after_s
         if not after:
             return False
         if self.renew_since != since:
-            self.renew_since, self.renew_count = since, 0
+            self.renew_since, self.renew_count = since, int(first)
         if now - since < after * (2 ** (self.renew_count + 1) - 1):
             return False
         self.renew_count += 1

@@ -344,21 +344,34 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_with_doubling_gaps():
     """A reader that DDS never matched with a peer's writer (seen at 32 robots: a robot's new cell writer
     was never matched by one reader in its block) is re-created after renew_after_s of the wait, then
     after 3x and 7x (each renewal restarts matching), so discovery runs again; once the beacon comes,
-    the step goes on."""
+    the step goes on.  Step 0 (every reader new) starts at 3x: seen across namespaced hosts, one cell
+    reader never matched at step 0, and the launcher stopped the run after 60 s without progress."""
     lead1 = {"runtime.subscription_lead_steps": 1}      # 97 m cells
     cfg = _cfg(**{"runtime.renew_after_s": 2.0}, **lead1)
     rt = cfg.runtime
     assert rt.round_timeout_s == 5.0
     sw = Swarm(cfg, robots=(0, 1))               # robot 2 is live and in robot 0's block, but silent
     pos = np.array([[60.0, 60.0], [120.0, 80.0], [100.0, 100.0]])       # cells 0, 1, 4 (97 m cells)
+    renewals = lambda i: len(of(sw.effects[i], rcore.RenewSubscriptions))   # noqa: E731
     sw.start()
     sw.world_step(0, pos)
-    sw.timer(rt.first_round_timeout_s + 1)       # step 0: discovery's long wait, no renewal
-    assert 0 in sw.commands(0) and not of(sw.effects[0], rcore.RenewSubscriptions)
+    sw.timer(5.9)                                # step 0: nothing at 2 s, discovery's long wait
+    assert renewals(0) == 0 and 0 not in sw.commands(0)
+    sw.timer(0.2)                                # 6.1 s: the first renewal, then 14 s, 30 s, ...
+    assert renewals(0) == 1 and 0 not in sw.commands(0)
+    sw.timer(7.8)
+    assert renewals(0) == 1
+    sw.timer(0.2)
+    assert renewals(0) == 2 and 0 not in sw.commands(0)
+    sw.timer(rt.first_round_timeout_s)           # one timer call: one more renewal, then the timeout
+    assert renewals(0) == 3 and 0 in sw.commands(0)
+    assert set(of(sw.effects[0], rcore.RenewSubscriptions)) == {rcore.RenewSubscriptions(cells=frozenset({4}))}
+    assert sw.traces(0)[0]["io"]["subscriptions_renewed"] == 3
+    at0 = {i: renewals(i) for i in (0, 1)}
+    renewals = lambda i: len(of(sw.effects[i], rcore.RenewSubscriptions)) - at0[i]   # noqa: E731
     pos[0] = [100.0, 60.0]                       # robot 0 enters cell 1: new cells, so the long wait
     sw.world_step(1, pos)
     assert sw.cores[0].beacon_cells_step == 1 and 4 in sw.cores[0].beacon_cells
-    renewals = lambda i: len(of(sw.effects[i], rcore.RenewSubscriptions))   # noqa: E731
     sw.timer(1.9)
     assert renewals(0) == 0
     sw.timer(0.2)                                # 2.1 s: the first renewal
@@ -370,13 +383,14 @@ def test_a_beacon_reader_missing_a_live_peer_is_renewed_with_doubling_gaps():
     sw.timer(8.0)                                # 14.1 s: the third
     assert renewals(0) == 3 and 1 not in sw.commands(0)
     assert set(of(sw.effects[0], rcore.RenewSubscriptions)) == {rcore.RenewSubscriptions(cells=frozenset({4}))}
-    assert sum("renewing those subscriptions" in e.text for e in of(sw.effects[0], rcore.Log)) == 1
+    assert sum("renewing those subscriptions" in e.text for e in of(sw.effects[0], rcore.Log)) == 2  # a line a step
     sw.feed(0, "on_beacon", beacon_msg(2, 1, pos[2]))        # the renewed reader gets the latched beacon
     assert 1 in sw.commands(0)
     rec = sw.traces(0)[1]
     assert rec["io"]["subscriptions_renewed"] == 3
     assert rec["dropped"]["beacon_timeout"] == sw.traces(0)[0]["dropped"]["beacon_timeout"] == 1   # step 0's
-    assert of(sw.effects[1], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(cells=frozenset({4}))]
+    assert renewals(1) == 1
+    assert set(of(sw.effects[1], rcore.RenewSubscriptions)) == {rcore.RenewSubscriptions(cells=frozenset({4}))}
     assert sw.traces(1)[1]["dropped"]["beacon_timeout"] == 2 and sw.traces(1)[1]["neighbours"] == [0]
     # renew_after_s 0: never
     quiet = Swarm(_cfg(**{"runtime.renew_after_s": 0.0}, **lead1), robots=(0, 1))
@@ -502,7 +516,7 @@ def test_a_lost_delayed_packet_times_out_and_the_robot_acts_without_that_link():
 
 
 # -- joining, revival, real time -------------------------------------------------------------------------
-def test_an_unmatched_gnn_link_after_step_0_is_renewed_while_it_waits():
+def test_an_unmatched_gnn_link_is_renewed_while_it_waits_later_at_step_0():
     cut = {"on": False}
     cfg = _cfg(**{"runtime.renew_after_s": 2.0})
     sw = Swarm(cfg, "lpac", _policy(cfg), drop=lambda src, dst: cut["on"] and (src, dst) == (1, 0))
@@ -523,6 +537,16 @@ def test_an_unmatched_gnn_link_after_step_0_is_renewed_while_it_waits():
     assert len(of(sw.effects[0], rcore.RenewSubscriptions)) == 2    # matched: no renewal, the packet timeout
     assert {e.peers for e in of(sw.effects[1], rcore.RenewSubscriptions)} == {frozenset({0})}  # 1 waits on 0
     assert not of(sw.effects[2], rcore.RenewSubscriptions)          # isolated robot 2 waits for nobody
+    # step 0 (every reader new, matching slowest): the schedule starts at 3x renew_after_s
+    first = Swarm(cfg, "lpac", _policy(cfg), drop=lambda src, dst: (src, dst) == (1, 0))
+    first.start()
+    first.world_step(0, START)
+    assert first.cores[0].phase is rcore.Phase.GNN and 0 not in first.commands(0)
+    first.timer(5.9, unmatched)
+    assert not of(first.effects[0], rcore.RenewSubscriptions)
+    first.timer(0.2, unmatched)
+    assert of(first.effects[0], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(peers=frozenset({1}))]
+    assert first.cores[0].exchange.layer == 0 and 0 not in first.commands(0)
 
 
 def test_a_robot_started_mid_episode_joins_at_the_current_step_with_empty_maps():
