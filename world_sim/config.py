@@ -149,7 +149,8 @@ class RuntimeConfig:
                                  "that link (default: round_timeout_s)", lo=0.0, lo_open=True, hi=86400.0)
     renew_after_s: float = _f(10.0, "choice: a subscription still missing a writer the tick says is there is "
                               "re-created after this long, then after 3x, 7x, ... (doubling gaps, so a slow match "
-                              "is not restarted over and over; a first step starts at 3x); 0 = never", lo=0.0, hi=86400.0)
+                              "is not restarted over and over; a first step starts at 3x); 0 = never",
+                              lo=0.0, hi=86400.0)
     gnn_silent_rounds: int = _f(2, "choice: a neighbour that missed this many exact-GNN rounds in a row is not "
                                 "waited for in the step's later rounds, so a dead robot costs its neighbours "
                                 "2 packet timeouts, not L x K (15 x 5 s would outlast the 20 s step timeout and "
