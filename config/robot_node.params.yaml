@@ -61,7 +61,7 @@
     # -- how the robot runs ------------------------------------------------------------------
     runtime:
       beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic
-      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
+      subscription_lead_steps: 3    # GNN subscriptions (and beacon cells) reach r_c + 3 x 2 v_max dt
       lockstep: true            # world_sim waits for every live robot's command each step
       round_timeout_s: 5.0      # a GNN round gives up on a silent peer after this
       first_round_timeout_s: 120.0

@@ -49,7 +49,7 @@
     # -- how the world steps -----------------------------------------------------------------
     runtime:
       beacon_mode: cells        # cells: each robot hears its 3 x 3 block of cells; all: one topic
-      subscription_lead_steps: 12   # GNN subscriptions (and beacon cells) reach r_c + 12 x 2 v_max dt
+      subscription_lead_steps: 3    # GNN subscriptions (and beacon cells) reach r_c + 3 x 2 v_max dt
       lockstep: true            # wait for every live robot's command (bit-exact runs); false = real time
       rate_hz: 2.0              # real-time stepping rate (lockstep false)
       max_rate_hz: 0.0          # lockstep: no faster than this; 0 = as fast as the robots answer

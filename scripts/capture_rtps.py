@@ -60,6 +60,22 @@ def submessage_kinds(rtps: bytes) -> list[str]:
     return kinds
 
 
+def writer_submessages(rtps: bytes) -> list[tuple[str, bytes]]:
+    """(kind, writer GUID) of each DATA and HEARTBEAT of one RTPS message: the header's GUID prefix and
+    the submessage's writerId (INFO_SRC, which would change the prefix, is not sent between our hosts)."""
+    out, at, prefix = [], 20, rtps[8:20]
+    while at + 4 <= len(rtps):
+        kind, flags = rtps[at], rtps[at + 1]
+        (length,) = struct.unpack_from("<H" if flags & 0x01 else ">H", rtps, at + 2)
+        writer = {0x15: at + 12, 0x07: at + 8}.get(kind)       # DATA: after extraFlags, octetsToInlineQos, readerId
+        if writer is not None and writer + 4 <= len(rtps):
+            out.append((SUBMESSAGES[kind], prefix + rtps[writer:writer + 4]))
+        if length == 0:
+            break
+        at += 4 + length
+    return out
+
+
 class RtpsCapture:
     """Counts RTPS packets per interface in a background thread: ``start()``, then ``stop()`` -> counts."""
 
@@ -68,6 +84,7 @@ class RtpsCapture:
         self.rtps: Counter = Counter()
         self.frames: Counter = Counter()
         self.submessages: dict[str, Counter] = {name: Counter() for name in ifaces}
+        self.writers: dict[str, Counter] = {name: Counter() for name in ifaces}   # (kind, writer GUID)
         self._stop = threading.Event()
         self._socks = []
         for name in ifaces:
@@ -99,6 +116,7 @@ class RtpsCapture:
                     if payload is not None and payload[:4] == b"RTPS":
                         self.rtps[name] += 1
                         self.submessages[name].update(submessage_kinds(payload))
+                        self.writers[name].update(writer_submessages(payload))
 
     def stop(self) -> dict:
         self._stop.set()

@@ -352,18 +352,19 @@ if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))
 
 
-# A reliable, transient-local KEEP_LAST 5 writer (the GNN packets' and beacons' QoS kind) publishing
-# 300 samples to a reader in another process; both exit by themselves.  The writer starts once the
-# reader has matched it too (a file says so: a sample sent before that is not the reader's, and the
-# 5-deep history cannot repair it; a fresh clone once received 280) and stays until every sample is
-# acknowledged (a lost one is repaired at the periodic heartbeat).
-HEARTBEAT_PROBE = r"""
+# A reliable, transient-local KEEP_LAST 5 writer (the GNN packets' and beacons' QoS kind) on TOPIC
+# publishing N samples, GAP_S apart, to a reader in another process; both exit by themselves.  The
+# writer starts once the reader has matched it too (a file says so: a sample sent before that is not
+# the reader's, and the 5-deep history cannot repair it; a fresh clone once received 280), marks the
+# start and end of its samples with files, and stays until every sample is acknowledged (a lost one
+# is repaired at the periodic heartbeat).
+WRITER_PROBE = r"""
 import os, sys, time
 import rclpy
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
-role, ready_file, n = sys.argv[1], sys.argv[2], 300
+role, ready_file, topic, n, gap_s = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), float(sys.argv[5])
 rclpy.init()
 node = rclpy.create_node("heartbeat_" + role)
 # the writer's history fills after 5 samples; the reader keeps all (a slow reader drops none)
@@ -371,16 +372,18 @@ qos = QoSProfile(depth=5 if role == "pub" else n, reliability=ReliabilityPolicy.
                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 deadline = time.monotonic() + 60
 if role == "pub":
-    pub = node.create_publisher(String, "/heartbeat_check", qos)
+    pub = node.create_publisher(String, topic, qos)
     while (pub.get_subscription_count() < 1 or not os.path.exists(ready_file)) and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
+    open(ready_file + ".publishing", "w").close()
     for i in range(n):
         pub.publish(String(data="x" * 64))
-        time.sleep(0.002)
+        time.sleep(gap_s)
+    open(ready_file + ".published", "w").close()
     pub.wait_for_all_acked(Duration(seconds=15))
 else:
     got = []
-    sub = node.create_subscription(String, "/heartbeat_check", got.append, qos)
+    sub = node.create_subscription(String, topic, got.append, qos)
     while sub.get_publisher_count() < 1 and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
     open(ready_file, "w").close()
@@ -407,7 +410,8 @@ def test_writers_send_no_heartbeat_with_each_sample(tmp_path):
         with ros_env.free_domain_id() as domain:
             env = ros_env.ros_environment(domain)
             for role in ("sub", "pub"):
-                procs.append(subprocess.Popen([sys.executable, "-c", HEARTBEAT_PROBE, role, str(tmp_path / "ready")],
+                procs.append(subprocess.Popen([sys.executable, "-c", WRITER_PROBE, role, str(tmp_path / "ready"),
+                                               "/heartbeat_check", "300", "0.002"],
                                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
             outs = [p.communicate(timeout=120) for p in procs]
     finally:
@@ -419,3 +423,82 @@ def test_writers_send_no_heartbeat_with_each_sample(tmp_path):
     assert "received 300" in outs[0][0], outs
     assert kinds["DATA"] >= 300, kinds
     assert kinds["HEARTBEAT"] < 0.1 * kinds["DATA"] and kinds["ACKNACK"] < 0.1 * kinds["DATA"], kinds
+
+
+def test_the_loopback_profile_carries_a_gnn_writer_profile_for_every_robot_it_can_hold():
+    """rmw_fastrtps gives a publisher the <data_writer> profile named after its topic, so every GNN topic
+    a launch can have (robot ids below the profile's participant limit) has its own 1 s heartbeat."""
+    import xml.etree.ElementTree as ET
+    text = Path(ros_env.PROFILE_PATH).read_text()
+    assert ros_env.gnn_writer_profiles() in text, "regenerate: python -c 'from scripts import ros_env; " \
+        "ros_env.write_gnn_writer_profiles()'"
+    assert ros_env.GNN_PROFILE_ROBOTS >= ros_env.profile_participant_limit(ros_env.PROFILE_PATH)
+    local = lambda el: el.tag.rsplit("}", 1)[-1]         # noqa: E731 - the tag without its namespace
+    writers = {w.get("profile_name"): w for w in ET.parse(ros_env.PROFILE_PATH).getroot().iter()
+               if local(w) == "data_writer"}
+    assert set(writers) == {"coverage_loopback_writer"} | {f"/robot_{i}/gnn" for i in range(ros_env.GNN_PROFILE_ROBOTS)}
+    for name, w in writers.items():
+        values = {local(el): (el.text or "").strip() for el in w.iter()}
+        assert values["disable_heartbeat_piggyback"] == "true", name     # what the default writer has
+        if name != "coverage_loopback_writer":
+            assert (values["sec"], values["nanosec"]) == (str(ros_env.GNN_HEARTBEAT_PERIOD_S), "0"), name
+    # the LAN profile: the same periods, with Fast DDS's piggyback (loss is repaired at the next write)
+    from scripts.swarm.lan import profile_xml
+    lan = ET.fromstring(profile_xml("10.77.0.2", ["10.77.0.1", "10.77.0.2"]))
+    periods = {w.get("profile_name"): [(el.text or "").strip() for el in w.iter() if local(el) == "sec"]
+               for w in lan.iter() if local(w) == "data_writer"}
+    one_second = [str(ros_env.GNN_HEARTBEAT_PERIOD_S)]
+    assert periods == {f"/robot_{i}/gnn": one_second for i in range(ros_env.GNN_PROFILE_ROBOTS)}
+    assert not [el for el in lan.iter() if local(el) == "disable_heartbeat_piggyback"]
+
+
+def _submessages_while_publishing(tmp_path, topic: str) -> dict:
+    """The probe writer's DATA and HEARTBEAT submessages on loopback while it publishes 120 samples
+    for 6 s, from a capture started and stopped by the writer's marker files."""
+    from scripts.capture_rtps import RtpsCapture
+
+    def wait_for(path, procs):
+        deadline = time.monotonic() + 60
+        while not path.exists() and time.monotonic() < deadline and all(p.poll() is None for p in procs):
+            time.sleep(0.01)
+    procs, ready = [], tmp_path / f"ready_{topic.replace('/', '_')}"
+    cap = None
+    try:
+        with ros_env.free_domain_id() as domain:
+            env = ros_env.ros_environment(domain)
+            for role in ("sub", "pub"):
+                procs.append(subprocess.Popen([sys.executable, "-c", WRITER_PROBE, role, str(ready), topic, "120",
+                                               "0.05"],
+                                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            wait_for(Path(f"{ready}.publishing"), procs)
+            try:
+                cap = RtpsCapture(["lo"]).start()
+            except PermissionError:
+                pytest.skip("raw packet capture needs CAP_NET_RAW")
+            wait_for(Path(f"{ready}.published"), procs)
+            cap.stop()
+            writers, cap = cap.writers["lo"], None
+            outs = [p.communicate(timeout=120) for p in procs]
+    finally:
+        if cap is not None:
+            cap.stop()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert "received 120" in outs[0][0], outs
+    # the probe's writer: the one that sent the most DATA (discovery's and the nodes' own writers heartbeat too)
+    probe = max((w for k, w in writers if k == "DATA" and not w[-1] & 0xC0),      # not a builtin entity
+                key=lambda w: writers[("DATA", w)])
+    return {"DATA": writers[("DATA", probe)], "HEARTBEAT": writers[("HEARTBEAT", probe)]}
+
+
+def test_a_gnn_writer_heartbeats_three_times_as_often_as_the_others_and_never_with_a_sample(tmp_path):
+    """The same 6 s of samples on /robot_3/gnn (its own profile: 1 s) and on another topic (the default
+    writer's 3 s): counted per writer on loopback, 12-14 of its HEARTBEATs against 4 here, none with a DATA."""
+    pytest.importorskip("rclpy")
+    gnn = _submessages_while_publishing(tmp_path, "/robot_3/gnn")
+    other = _submessages_while_publishing(tmp_path, "/period_check")
+    assert gnn["DATA"] >= 100 and other["DATA"] >= 100, (gnn, other)
+    assert gnn["HEARTBEAT"] >= 4 and gnn["HEARTBEAT"] >= 2 * other["HEARTBEAT"], (gnn, other)
+    assert gnn["HEARTBEAT"] < 0.1 * gnn["DATA"], gnn

@@ -171,11 +171,11 @@ class RuntimeConfig:
                                    lo=0.0, lo_open=True, hi=86400.0)
     run_id: int = _f(0, "choice: the launch's random run identity; 0 = bound at the first valid WorldInfo",
                      lo=0, hi=2**63 - 1)
-    subscription_lead_steps: int = _f(12, "choice (issue 16, measured): a robot subscribes to a peer's GNN topic "
+    subscription_lead_steps: int = _f(3, "choice (issue 16, measured): a robot subscribes to a peer's GNN topic "
                                       "this many steps of closing at full speed before the peer can be in range, "
-                                      "so DDS has matched the pair (up to the 3 s heartbeat period) before its "
-                                      "first packet is needed; 1 = the least that stays exact "
-                                      "(docs/ros_stack.md, 'Subscription lead')", lo=1)
+                                      "so DDS has matched the pair (up to the GNN writers' 1 s heartbeat period, "
+                                      "config/fastdds_loopback.xml) before its first packet is needed; 1 = the "
+                                      "least that stays exact (docs/ros_stack.md, 'Subscription lead')", lo=1)
     beacon_mode: str = _f("cells", "choice: beacons on the topic of the sender's cell, heard by the 3 x 3 block "
                           "around it (world_sim/beacon_cells.py); all = one topic for every robot",
                           choices=("cells", "all"))
