@@ -46,33 +46,36 @@ def _udp_payload(frame: bytes) -> bytes | None:
     return None
 
 
-def submessage_kinds(rtps: bytes) -> list[str]:
-    """The kinds of the submessages of one RTPS message (after its 20-byte header), in order; a
-    truncated one ends the list.  Ids outside the table are named by their hex value."""
-    kinds, at = [], 20
+def _submessages(rtps: bytes):
+    """(id, offset) of each submessage of one RTPS message (after its 20-byte header), in order; a
+    truncated one ends them."""
+    at = 20
     while at + 4 <= len(rtps):
         kind, flags = rtps[at], rtps[at + 1]
         (length,) = struct.unpack_from("<H" if flags & 0x01 else ">H", rtps, at + 2)
-        kinds.append(SUBMESSAGES.get(kind, hex(kind)))
+        yield kind, at
         if length == 0:          # "up to the end of the message"
             break
         at += 4 + length
-    return kinds
+
+
+def submessage_kinds(rtps: bytes) -> list[str]:
+    """The kinds of the submessages of one RTPS message, in order.  Ids outside the table are named by
+    their hex value."""
+    return [SUBMESSAGES.get(kind, hex(kind)) for kind, _ in _submessages(rtps)]
+
+
+WRITER_ID_AT = {0x15: 12, 0x07: 8}      # DATA: after extraFlags, octetsToInlineQos, readerId; HEARTBEAT: readerId
 
 
 def writer_submessages(rtps: bytes) -> list[tuple[str, bytes]]:
     """(kind, writer GUID) of each DATA and HEARTBEAT of one RTPS message: the header's GUID prefix and
     the submessage's writerId (INFO_SRC, which would change the prefix, is not sent between our hosts)."""
-    out, at, prefix = [], 20, rtps[8:20]
-    while at + 4 <= len(rtps):
-        kind, flags = rtps[at], rtps[at + 1]
-        (length,) = struct.unpack_from("<H" if flags & 0x01 else ">H", rtps, at + 2)
-        writer = {0x15: at + 12, 0x07: at + 8}.get(kind)       # DATA: after extraFlags, octetsToInlineQos, readerId
+    prefix, out = rtps[8:20], []
+    for kind, at in _submessages(rtps):
+        writer = at + WRITER_ID_AT[kind] if kind in WRITER_ID_AT else None
         if writer is not None and writer + 4 <= len(rtps):
             out.append((SUBMESSAGES[kind], prefix + rtps[writer:writer + 4]))
-        if length == 0:
-            break
-        at += 4 + length
     return out
 
 
