@@ -71,9 +71,11 @@ def _until_bound(handler):
 DUAL_AHEAD = 2           # dual updates kept beyond the one in force (the next is published early)
 LOG_EVERY_S = 10.0       # period of the waiting / state log lines
 # The timer polls discovery fast until the robot is ready, then only checks timeouts, at a tenth of the
-# shortest: each wake-up costs CPU, and at 10 Hz an idle robot spent ~5 ms per second (128 robots: 1 s/step).
+# shortest (a timeout fires at most 10% late): each wake-up costs CPU, and at 10 Hz an idle robot spent
+# ~5 ms per second (128 robots: 1 s/step). 0.5 s with the default timeouts; 2 s with the long ones of a
+# large swarm on one small host, where a robot waits most of each 2-3 s step.
 STARTUP_POLL_S = 0.1
-TIMEOUT_POLL_MAX_S = 0.5
+TIMEOUT_POLL_MAX_S = 2.0
 _ROBOT_NAME = re.compile(r"robot_\d{1,4}")
 
 
@@ -181,7 +183,8 @@ class RobotCore:
         self.period = cfg.dual.period_steps
         self.loss_rng = np.random.default_rng([rt.loss_seed, robot])
         self.mode = MODE_DELAYED if rt.gnn_mode == "delayed" else MODE_EXACT
-        shortest_timeout_s = min(rt.round_timeout_s, rt.packet_timeout_s, rt.dual_wait_s)
+        shortest_timeout_s = min(rt.round_timeout_s, rt.packet_timeout_s, rt.dual_wait_s,
+                                 rt.renew_after_s or float("inf"))
         self.startup_poll_s = min(STARTUP_POLL_S, shortest_timeout_s / 4)
         self.timeout_poll_s = min(TIMEOUT_POLL_MAX_S, shortest_timeout_s / 10)
         if policy is not None:
@@ -195,6 +198,7 @@ class RobotCore:
         self.beacon_cells: frozenset = frozenset()   # cells subscribed to (beacon_mode cells)
         self.beacon_cells_step = -1                  # the step they last changed at
         self.renew_since, self.renew_count = None, 0  # the wait being renewed in, schedule slots passed
+        self._expected = (None, [])                  # (tick, the peers whose beacons its step waits for)
         self.renew_logged_step: int | None = None
         self.rejections = bv.RejectionLog()
         self.dropped: Counter = Counter()
@@ -448,13 +452,15 @@ class RobotCore:
         """How often the node should call ``on_timer``: fast while discovery is polled, then slower."""
         return self.timeout_poll_s if self.ready else self.startup_poll_s
 
-    def on_timer(self, now: float, discovery: Discovery) -> list:
+    def on_timer(self, now: float, discovery) -> list:
+        """``discovery``: a Discovery, or a function returning one, called only when the counts are needed
+        (each count is a query of the DDS graph, and most calls of a ready robot need none)."""
         if not self.ready:
             # Every live robot's beacon writer: all N at start, the tick's live robots for a robot that
             # (re)joins a running episode.
             # (beacon_mode cells: the cell topics are known from the first tick; the first round waits)
             peers = 0 if self.grid is not None else len(self.ticks[max(self.ticks)].live) if self.ticks else self.n
-            d = discovery
+            d = discovery() if callable(discovery) else discovery
             if self.info is not None and min(d.tick, d.pose, d.observation, d.dual, d.cmd_vel) >= 1 \
                     and d.beacon >= peers:
                 self.ready = True
@@ -503,7 +509,10 @@ class RobotCore:
                                                f"{np.round(w, 4).tolist()}"))
         elif self.phase is Phase.GNN:
             # A link whose subscription has not matched yet is still being discovered: wait longer.
-            unmatched = [j for j in self.exchange.missing() if j in self.subs and discovery.gnn.get(j, 0) == 0]
+            missing = self.exchange.missing()
+            if missing and callable(discovery):
+                discovery = discovery()
+            unmatched = [j for j in missing if j in self.subs and discovery.gnn.get(j, 0) == 0]
             limit = rt.first_round_timeout_s if unmatched else rt.packet_timeout_s
             if unmatched and self._renew_due(now, self.round_t0, first):
                 self._renew(RenewSubscriptions(peers=frozenset(unmatched)),
@@ -649,18 +658,21 @@ class RobotCore:
         return step
 
     def _expected_beacons(self, step: int) -> list[int]:
-        """Whose beacon this step waits for: the live robots in its block of cells (or all of them)."""
+        """Whose beacon this step waits for: the live robots in its block of cells (or all of them).
+        Kept per tick: it is asked at every beacon, and finding it walks the tick's N robots."""
         tick = self.ticks[step]
-        if self.grid is None:
-            return [j for j in tick.live if j != self.id]
-        return expected_peers(self.id, tick.live, tick.cells, self.grid)
+        if self._expected[0] is not tick:
+            peers = [j for j in tick.live if j != self.id] if self.grid is None else \
+                expected_peers(self.id, tick.live, tick.cells, self.grid)
+            self._expected = (tick, peers)
+        return self._expected[1]
 
     def _beacons_done(self, now: float, force: bool = False) -> None:
         step = self.cur
         heard = self.beacons.get(step, {})
-        live = set(self.ticks[step].live)
         if not force and any(j not in heard for j in self._expected_beacons(step)):
             return
+        live = set(self.ticks[step].live)
         self.stats["beacon_s"].append(now - self.phase_t0)
         p = self.pos
         positions = {j: q for j, q in heard.items() if j in live}

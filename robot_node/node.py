@@ -112,15 +112,17 @@ class RobotNode(Node):
         return rc.guard(self, lambda msg: self._apply(self.core.on_packet(peer, msg, time.monotonic())))
 
     def _on_timer(self):
-        d = rcore.Discovery(self.sub_tick.get_publisher_count(), self.sub_pose.get_publisher_count(),
-                            self.sub_obs.get_publisher_count(), self.sub_dual.get_publisher_count(),
-                            sum(b.get_publisher_count() for b in self.beacon_subs.values()),
-                            self.pub_cmd.get_subscription_count(),
-                            {j: s.get_publisher_count() for j, s in self.peer_subs.items()})
-        self._apply(self.core.on_timer(time.monotonic(), d))
+        self._apply(self.core.on_timer(time.monotonic(), self._discovery))
         period_ns = int(self.core.timer_period_s * 1e9)
         if self.timer.timer_period_ns != period_ns:                  # ready: from discovery polls to timeouts
             self.timer.timer_period_ns = period_ns
+
+    def _discovery(self) -> rcore.Discovery:
+        return rcore.Discovery(self.sub_tick.get_publisher_count(), self.sub_pose.get_publisher_count(),
+                               self.sub_obs.get_publisher_count(), self.sub_dual.get_publisher_count(),
+                               sum(b.get_publisher_count() for b in self.beacon_subs.values()),
+                               self.pub_cmd.get_subscription_count(),
+                               {j: s.get_publisher_count() for j, s in self.peer_subs.items()})
 
     # -- effects ---------------------------------------------------------------------------------------
     def _apply(self, effects: list) -> None:

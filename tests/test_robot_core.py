@@ -191,7 +191,15 @@ def test_the_timer_polls_fast_until_ready_then_at_a_tenth_of_the_shortest_timeou
     c.on_world_info(info_msg(cfg), 1.0)
     c.on_timer(2.0, FULL)
     rt = cfg.runtime
-    assert c.ready and c.timer_period_s == min(0.5, min(rt.round_timeout_s, rt.packet_timeout_s, rt.dual_wait_s) / 10)
+    assert c.ready and c.timer_period_s == 0.5 == min(rt.round_timeout_s, rt.packet_timeout_s, rt.dual_wait_s) / 10
+    slow = _cfg(**{"runtime.round_timeout_s": 60.0, "runtime.packet_timeout_s": 60.0, "runtime.dual_wait_s": 20.0,
+                   "runtime.renew_after_s": 30.0})
+    s = rcore.RobotCore(slow, 0, "dcvt")
+    s.on_world_info(info_msg(slow), 1.0)
+    s.on_timer(2.0, FULL)
+    assert s.ready and s.timer_period_s == rcore.TIMEOUT_POLL_MAX_S == 2.0       # not 3 s: at most 2 s
+    renewing = _cfg(**{"runtime.renew_after_s": 3.0})                           # a renewal is a deadline too
+    assert rcore.RobotCore(renewing, 0, "dcvt").timeout_poll_s == 0.3
     quick = _cfg(**{"runtime.round_timeout_s": 0.4, "runtime.packet_timeout_s": 0.4, "runtime.dual_wait_s": 2.0})
     q = rcore.RobotCore(quick, 0, "dcvt")
     assert q.timer_period_s == 0.1                # 0.4 / 4: as fast as before while discovery is polled
@@ -548,6 +556,38 @@ def test_an_unmatched_gnn_link_is_renewed_while_it_waits_later_at_step_0():
     assert of(first.effects[0], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(peers=frozenset({1}))]
     assert first.cores[0].exchange.layer == 0 and 0 not in first.commands(0)
 
+
+
+def test_the_timer_reads_the_dds_graph_only_when_a_decision_needs_it():
+    """The node passes its discovery counts as a function (each count is a graph query): the core calls
+    it while it is not ready, and in a GNN round with a missing link; never between steps, nor in a
+    round whose packets are all in."""
+    cfg = _cfg(**{"runtime.renew_after_s": 2.0})
+    calls = []
+
+    def counting(d):
+        return lambda: calls.append(1) or d
+    c = rcore.RobotCore(cfg, 0, "dcvt")
+    c.on_world_info(info_msg(cfg), 1.0)
+    c.on_timer(1.5, counting(rcore.Discovery()))
+    assert not c.ready and len(calls) == 1
+    c.on_timer(2.0, counting(FULL))
+    assert c.ready and len(calls) == 2
+    c.on_timer(2.5, counting(FULL))
+    assert len(calls) == 2                      # ready and between steps: nothing to look up
+    cut = {"on": False}
+    sw = Swarm(cfg, "lpac", _policy(cfg), drop=lambda src, dst: cut["on"] and (src, dst) == (1, 0))
+    sw.start()
+    sw.world_step(0, START)
+    del calls[:]
+    sw.timer(0.5, counting(FULL))
+    assert not calls                            # step 0 done by every robot
+    cut["on"] = True
+    sw.world_step(1, integrate(START, np.array([sw.commands(i)[0] for i in range(N)]), cfg))
+    assert sw.cores[0].phase is rcore.Phase.GNN and sw.cores[0].exchange.missing() == [1]
+    sw.timer(2.1, counting(rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 0})))
+    assert len(calls) == 2                      # robots 0 and 1 wait on each other's packets; 2 on nobody
+    assert of(sw.effects[0], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(peers=frozenset({1}))]
 
 def test_a_robot_started_mid_episode_joins_at_the_current_step_with_empty_maps():
     cfg = _cfg()

@@ -39,3 +39,22 @@ def test_renew_subscriptions_replaces_exactly_the_named_readers():
         r = subprocess.run([sys.executable, "-c", PROBE], env=ros_env.ros_environment(domain), cwd=REPO,
                            capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "renewed" in r.stdout, r.stdout + r.stderr
+
+
+def test_a_guarded_callback_after_a_stop_signal_ends_the_spin():
+    """run_node spins the executor's own loop until ``node.spin_done``; a stop signal's handler only sets
+    ``node.stop_flag`` (it runs with the next callback), and that callback's guard ends the spin, so the
+    loop need not return every half second to look at the flag."""
+    from rclpy.task import Future
+    from world_sim import ros_common as rc
+
+    class Node:
+        pass
+    node = Node()
+    node.stop_flag, node.spin_done = rc.StopFlag(), Future()
+    tick = rc.guard(node, lambda: None)
+    tick()
+    assert not node.spin_done.done()
+    node.stop_flag(15, None)                   # SIGTERM
+    tick()
+    assert node.spin_done.done() and node.stop_flag.reason == "SIGTERM"

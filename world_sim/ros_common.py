@@ -37,9 +37,15 @@ STATUS = "/swarm/status"
 # 2.75 s after the last write, so a 2 s budget expired on most writers).
 ACK_WAIT_S = 4.0
 
-# The spin loop returns this often without events, to see a stop signal (its Python handler runs only
+# spin_once returns this often without events, to see a stop signal (its Python handler runs only
 # between spins). Each wake-up costs CPU: at 0.1 s an idle node spent ~3 ms per second on them.
 STOP_POLL_S = 0.5
+# The executor's own loop (the lean path) is ended instead by the first guarded callback that runs
+# after the signal (its Python handler runs with that callback; every node has a guarded timer of at
+# most 2 s), and returns without events only this often. A return costs far more than a timer
+# callback: an idle EventsExecutor node spent 0.51 ms/s returning every 0.5 s, 0.06 ms/s every 5 s,
+# and 0.17 ms/s every 5 s with a 0.5 s timer.
+SPIN_BACKSTOP_S = 5.0
 
 # A node whose DDS teardown hangs (a known EventsExecutor / Fast DDS issue, see the field notes) is
 # ended by faulthandler: exit code 1 and this marker (faulthandler's own text) in its log.
@@ -124,6 +130,7 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
     code = 0
     try:
         node = make_node()
+        node.stop_flag = stop            # seen by guard() after each callback
         executor = EventsExecutor()
         executor.add_node(node)
         prof_dir = os.environ.get("COVERAGE_PROFILE_DIR")      # developer aid: cProfile each node
@@ -137,14 +144,15 @@ def run_node(make_node, argv: list[str] | None = None, exit_grace_s: float = 5.0
             cfg = getattr(node, "cfg", None)
             if cfg is not None and cfg.runtime.packet_path == "lean":
                 # The executor's own loop runs the callbacks; it returns when guard() sees the node
-                # finished or failed, or every STOP_POLL_S to look at the stop flag.
+                # finished, failed or stopped, or every SPIN_BACKSTOP_S.
                 from rclpy.task import Future
                 node.spin_done = Future()
-                spin = functools.partial(executor.spin_until_future_complete, node.spin_done)
+                spin = functools.partial(executor.spin_until_future_complete, node.spin_done,
+                                         timeout_sec=SPIN_BACKSTOP_S)
             else:
-                spin = executor.spin_once
+                spin = functools.partial(executor.spin_once, timeout_sec=STOP_POLL_S)
             while not stop and not _ended(node):
-                spin(timeout_sec=STOP_POLL_S)
+                spin()
         finally:
             if prof is not None:
                 prof.disable()
@@ -247,7 +255,8 @@ def _ended(node) -> bool:
 
 def guard(node, fn):
     """Wrap a callback: an exception is stored on the node (run_node re-raises it) instead of lost.
-    A node that is finished or failed after the callback ends run_node's spin (``node.spin_done``)."""
+    A node that is finished, failed or stopped (a signal: ``node.stop_flag``) after the callback ends
+    run_node's spin (``node.spin_done``)."""
     def wrapped(*args):
         try:
             return fn(*args)
@@ -255,7 +264,8 @@ def guard(node, fn):
             if getattr(node, "fatal", None) is None:
                 node.fatal = exc
         finally:
-            if getattr(node, "finished", False) or getattr(node, "fatal", None) is not None:
+            if getattr(node, "finished", False) or getattr(node, "fatal", None) is not None \
+                    or getattr(node, "stop_flag", None):
                 done = getattr(node, "spin_done", None)
                 if done is not None and not done.done():
                     done.set_result(True)
