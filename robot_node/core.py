@@ -455,12 +455,13 @@ class RobotCore:
     def on_timer(self, now: float, discovery) -> list:
         """``discovery``: a Discovery, or a function returning one, called only when the counts are needed
         (each count is a query of the DDS graph, and most calls of a ready robot need none)."""
+        counts = discovery if callable(discovery) else lambda: discovery
         if not self.ready:
             # Every live robot's beacon writer: all N at start, the tick's live robots for a robot that
             # (re)joins a running episode.
             # (beacon_mode cells: the cell topics are known from the first tick; the first round waits)
             peers = 0 if self.grid is not None else len(self.ticks[max(self.ticks)].live) if self.ticks else self.n
-            d = discovery() if callable(discovery) else discovery
+            d = counts()
             if self.info is not None and min(d.tick, d.pose, d.observation, d.dual, d.cmd_vel) >= 1 \
                     and d.beacon >= peers:
                 self.ready = True
@@ -510,9 +511,8 @@ class RobotCore:
         elif self.phase is Phase.GNN:
             # A link whose subscription has not matched yet is still being discovered: wait longer.
             missing = self.exchange.missing()
-            if missing and callable(discovery):
-                discovery = discovery()
-            unmatched = [j for j in missing if j in self.subs and discovery.gnn.get(j, 0) == 0]
+            gnn = counts().gnn if missing else {}
+            unmatched = [j for j in missing if j in self.subs and gnn.get(j, 0) == 0]
             limit = rt.first_round_timeout_s if unmatched else rt.packet_timeout_s
             if unmatched and self._renew_due(now, self.round_t0, first):
                 self._renew(RenewSubscriptions(peers=frozenset(unmatched)),

@@ -557,7 +557,6 @@ def test_an_unmatched_gnn_link_is_renewed_while_it_waits_later_at_step_0():
     assert first.cores[0].exchange.layer == 0 and 0 not in first.commands(0)
 
 
-
 def test_the_timer_reads_the_dds_graph_only_when_a_decision_needs_it():
     """The node passes its discovery counts as a function (each count is a graph query): the core calls
     it while it is not ready, and in a GNN round with a missing link; never between steps, nor in a
@@ -588,6 +587,7 @@ def test_the_timer_reads_the_dds_graph_only_when_a_decision_needs_it():
     sw.timer(2.1, counting(rcore.Discovery(1, 1, 1, 1, N, 1, gnn={1: 0})))
     assert len(calls) == 2                      # robots 0 and 1 wait on each other's packets; 2 on nobody
     assert of(sw.effects[0], rcore.RenewSubscriptions) == [rcore.RenewSubscriptions(peers=frozenset({1}))]
+
 
 def test_a_robot_started_mid_episode_joins_at_the_current_step_with_empty_maps():
     cfg = _cfg()
