@@ -338,17 +338,18 @@ class LpacPolicy:
     @classmethod
     def load(cls, path: str | Path, cfg: Config, may_differ: tuple = (), widen: bool = False) -> "LpacPolicy":
         """``may_differ``: keys of GENERALIZATION_KEYS the run may set otherwise than the checkpoint.
-        ``widen``: a checkpoint of the paper's 4 channels loads for a ``cfg`` with sensing.fine_map_px
-        > 0 through ``widen_to`` (a warm start that acts as the checkpoint does)."""
+        ``widen``: a checkpoint with fewer input channels (sensing.fine_map_px 0) or narrower perception
+        features (model.cnn_feature_dim) than ``cfg`` loads through ``widen_to`` (a warm start that acts
+        as the checkpoint does)."""
         path = Path(path)
         bad = sorted(set(may_differ) - set(GENERALIZATION_KEYS))
         if bad:
             raise CheckpointError(f"keys {bad} cannot differ from the checkpoint's (only {list(GENERALIZATION_KEYS)})")
         payload = _read_checkpoint(path)
         have = checkpoint_keys(payload)
-        if widen and cfg.sensing.fine_map_px and have["sensing.fine_map_px"] == 0:
-            paper = cfg.replace(**{"sensing.fine_map_px": 0})
-            return widen_to(cls._from_payload(payload, path, paper, may_differ), cfg)
+        narrower = {k: have[k] for k in WIDENING_KEYS if have[k] < _model_keys(cfg)[k]}
+        if widen and narrower:
+            return widen_to(cls._from_payload(payload, path, cfg.replace(**narrower), may_differ), cfg)
         return cls._from_payload(payload, path, cfg, may_differ)
 
     @classmethod
@@ -358,8 +359,8 @@ class LpacPolicy:
                  if have.get(k) != v and k not in may_differ]
         if diffs:
             hint = ""
-            if have.get("sensing.fine_map_px") == 0 and cfg.sensing.fine_map_px:
-                hint = " (a 4-channel model warm-starts a fine_map_px one: scripts/train.py --init)"
+            if any(have.get(k) < v for k, v in want.items() if k in WIDENING_KEYS):
+                hint = " (a narrower model warm-starts a wider one: scripts/train.py --init)"
             raise CheckpointError(f"LPAC model file '{path}' was built for another config: " + "; ".join(diffs) + hint)
         net = LpacNet.for_config(cfg)
         try:
@@ -404,24 +405,43 @@ class LpacPolicy:
         return self._to_velocity(out), sent
 
 
+# What a warm start may widen: the input channels (the fine crop, 0 -> > 0 pixels) and the perception
+# features, which are also the first GNN layer's messages (issue 19: wider messages).
+WIDENING_KEYS = ("sensing.fine_map_px", "model.cnn_feature_dim")
+
+
 def widen_to(policy: LpacPolicy, cfg: Config) -> LpacPolicy:
-    """``policy`` (the paper's 4 input channels) as a network for ``cfg`` with sensing.fine_map_px > 0:
-    every weight copied, the first convolution's weights on the new input channels zero.  The new
-    channels come last (robot_node/perception.py), so the widened network acts exactly as the old one
-    until training moves those weights."""
-    if num_channels(policy.cfg) != PAPER_CHANNELS or num_channels(cfg) == PAPER_CHANNELS:
-        raise CheckpointError(f"widening goes from sensing.fine_map_px 0 to > 0, not from "
-                              f"{policy.cfg.sensing.fine_map_px} to {cfg.sensing.fine_map_px}")
+    """``policy`` as a network for ``cfg``, which has more input channels (sensing.fine_map_px > 0 where
+    the policy has the paper's 4) or more perception features (model.cnn_feature_dim), or both.
+
+    Every weight is copied.  New input channels get zero weights in the first convolution.  New
+    features get fresh rows of the perception head (this network's own initialisation) and zero
+    columns in every tap of the first graph filter, so nothing downstream reads them yet.  New
+    channels and features come last, so the widened network acts as the old one (to float rounding)
+    until training moves those weights; the meta says where the new ones start."""
     old, new = _model_keys(policy.cfg), _model_keys(cfg)
-    diffs = [f"{k}: model {old[k]!r} vs config {v!r}" for k, v in new.items()
-             if k != "sensing.fine_map_px" and old[k] != v]
-    if diffs:
-        raise CheckpointError("widening keeps every other model key: " + "; ".join(diffs))
+    fine_key, features_key = WIDENING_KEYS
+    widens = {fine_key: old[fine_key] == 0 < new[fine_key], features_key: old[features_key] < new[features_key]}
+    diffs = [f"{k}: model {old[k]!r} vs config {v!r}" for k, v in new.items() if old[k] != v and not widens.get(k)]
+    if diffs or not any(widens.values()):
+        raise CheckpointError(f"widening adds the fine channels ({fine_key} 0 -> > 0) or perception features "
+                              f"({features_key} larger) and keeps every other model key; here: "
+                              + ("; ".join(diffs) or "nothing to widen"))
     net = LpacNet.for_config(cfg)
-    state = policy.net.state_dict()
+    state, fresh, meta = policy.net.state_dict(), net.state_dict(), dict(policy.meta)
     first = "perception.convs.0.weight"
     w = state[first]
-    extra = w.new_zeros((w.shape[0], net.in_channels - w.shape[1], *w.shape[2:]))
-    state[first] = torch.cat([w, extra], dim=1)
+    if widens[fine_key]:
+        extra = w.new_zeros((w.shape[0], net.in_channels - w.shape[1], *w.shape[2:]))
+        state[first] = torch.cat([w, extra], dim=1)
+        meta["widened_from_channels"] = int(w.shape[1])
+    if widens[features_key]:
+        have, want = old[features_key], new[features_key]
+        for name in ("perception.head.1.weight", "perception.head.1.bias"):
+            state[name] = torch.cat([state[name], fresh[name][have:]])
+        for k in range(len(net.gnn[0].taps)):
+            tap = state[f"gnn.0.taps.{k}.weight"]
+            state[f"gnn.0.taps.{k}.weight"] = torch.cat([tap, tap.new_zeros((tap.shape[0], want - have))], dim=1)
+        meta["widened_from_features"] = int(have)
     net.load_state_dict(state)
-    return LpacPolicy(net, cfg, dict(policy.meta) | {"widened_from_channels": int(w.shape[1])})
+    return LpacPolicy(net, cfg, meta)

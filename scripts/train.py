@@ -13,13 +13,14 @@ the batch order, the next batch, the generator and the training time used, so a 
 with the weights of one never stopped, and the --max-minutes budget runs on across restarts.
 Ctrl-C or SIGTERM saves after the current batch and exits 130 / 143.
 Logs OUT/loss.csv (+ loss.png) per epoch; best model in OUT/best.pt.
---init CKPT warm-starts from a checkpoint; a 4-channel one under a config with sensing.fine_map_px > 0
-is widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
+--init CKPT warm-starts from a checkpoint; a 4-channel one under a config with sensing.fine_map_px > 0,
+or one with fewer perception features (model.cnn_feature_dim, the first GNN layer's messages), is
+widened (robot_node/lpac.widen_to: it starts out acting as CKPT does):
 
     python scripts/train.py --config config/lpac_multiscale.toml --init robot_node/models/lpac_cpu.pt \
         --data data/lpac/multiscale --out runs/train_multiscale
---widened-lr-scale K gives the widened channels' first-layer weights K times the learning rate (from
-zero, at the shipped rate they barely moved in 90 min: docs/lpac_diagnosis.md, section 9).
+--widened-lr-scale K gives the weights the widening added K times the learning rate (from zero, at the
+shipped rate the fine channels' weights barely moved in 90 min: docs/lpac_diagnosis.md, section 9).
 The loss can be aimed where LPAC's gap lies (docs/lpac_diagnosis.md, section 10): --far-weight W
 counts each robot whose label goal lies beyond one CNN pixel W times (the shards must hold the goals),
 --direction-weight D adds D x (1 - cos) between the action and the label.  Both default to the
@@ -68,13 +69,15 @@ class Args:
     device: str = "cpu"
     bf16: int = 0                       # bf16 autocast (CPU AVX512-BF16 or GPU)
     init: str | None = None             # warm start from an LPAC checkpoint (keeps its normalisation; widened
-                                        # when 4-channel and the config has sensing.fine_map_px > 0)
+                                        # to the config's fine channels or wider perception features)
     cosine: int = -1                    # cosine lr decay over the budget or the epochs; <0: profile
     checkpoint_minutes: float = 10.0    # mid-epoch saves of OUT/last.pt (0: after every batch)
-    widened_lr_scale: float = 1.0       # learning rate x this for the first-layer weights of the channels that
-                                        # --init was widened with (zero at the start: they learn slowly)
+    widened_lr_scale: float = 1.0       # learning rate x this for the weights that --init was widened with
+                                        # (new channels or features; zero at the start: they learn slowly)
     far_weight: float = 1.0             # weight of robots whose label goal is beyond one CNN pixel (1: paper)
     direction_weight: float = 0.0       # + this x (1 - cos(action, label)) per robot whose label moves (0: paper)
+    channels_last: int = 1              # the convolutions in channels-last layout: the same function, faster
+                                        # on this CPU (docs/lpac_diagnosis.md, section 13)
 
 
 def parse_args() -> Args:
@@ -111,33 +114,50 @@ def cpu_has_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool | None:
     return None if flags is None else bool({"avx512_bf16", "amx_bf16"} & set(flags))
 
 
-class ScaledNewInputs:
-    """The optimiser's step on the first convolution's weights of input channels ``first``.. (the
-    channels a warm start was widened with) made ``scale`` times larger.  Adam's step is per element,
-    so this is exactly a learning rate ``scale`` times larger for those weights and for nothing else;
-    they start at zero, so the network still starts as the checkpoint it was widened from."""
+class ScaledNewWeights:
+    """The optimiser's step on the weights a warm start was widened with made ``scale`` times larger.
 
-    def __init__(self, weight: torch.Tensor, first: int, scale: float):
-        self.weight, self.first, self.scale = weight, first, scale
-        self._before = None
+    ``parts``: (parameter, index) pairs, e.g. the first convolution's weights on the new input channels.
+    Adam's step is per element, so this is exactly a learning rate ``scale`` times larger for those
+    weights and for nothing else; the new weights that the old ones read start at zero, so the network
+    still starts as the checkpoint it was widened from."""
+
+    def __init__(self, parts: list[tuple[torch.Tensor, tuple]], scale: float):
+        self.parts, self.scale = parts, scale
+        self._before: list[torch.Tensor] = []
 
     def before_step(self):
-        self._before = self.weight.detach()[:, self.first:].clone()
+        self._before = [w.detach()[index].clone() for w, index in self.parts]
 
     @torch.no_grad()
     def after_step(self):
-        new = self.weight[:, self.first:]
-        new += (self.scale - 1.0) * (new - self._before)
+        for (w, index), before in zip(self.parts, self._before):
+            w[index] += (self.scale - 1.0) * (w[index] - before)
 
 
-def scaled_new_inputs(policy: LpacPolicy, scale: float) -> ScaledNewInputs | None:
+def widened_weights(policy: LpacPolicy) -> list[tuple[torch.Tensor, tuple]]:
+    """What ``widen_to`` added, from the meta it left: new input channels' first-layer weights; new
+    perception features' head rows and their first-GNN-layer columns."""
+    net, meta, rest = policy.net, policy.meta, slice(None)
+    parts = []
+    if "widened_from_channels" in meta:
+        parts.append((net.perception.convs[0].weight, (rest, slice(int(meta["widened_from_channels"]), None))))
+    if "widened_from_features" in meta:
+        new = slice(int(meta["widened_from_features"]), None)
+        head = net.perception.head[1]
+        parts += [(head.weight, (new, rest)), (head.bias, (new,))]
+        parts += [(tap.weight, (rest, new)) for tap in net.gnn[0].taps]
+    return parts
+
+
+def scaled_new_weights(policy: LpacPolicy, scale: float) -> ScaledNewWeights | None:
     if scale == 1.0:
         return None
-    first = policy.meta.get("widened_from_channels")
-    if first is None:
-        raise SystemExit("--widened-lr-scale: --init must be a checkpoint with fewer input channels than the "
-                         "config's network (it is widened); this one was not")
-    return ScaledNewInputs(policy.net.perception.convs[0].weight, int(first), scale)
+    parts = widened_weights(policy)
+    if not parts:
+        raise SystemExit("--widened-lr-scale: --init must be a checkpoint with fewer input channels or perception "
+                         "features than the config's network (it is widened); this one was not")
+    return ScaledNewWeights(parts, scale)
 
 
 def imitation_loss(pred: torch.Tensor, label: torch.Tensor, far: torch.Tensor | None = None,
@@ -306,13 +326,15 @@ def main():
 
     policy = LpacPolicy.load(args.init, cfg, widen=True) if args.init else LpacPolicy.new(cfg)
     net = policy.net.to(args.device)
+    if args.channels_last:
+        net.perception.to(memory_format=torch.channels_last)
     if not args.init:
         acts = np.concatenate([data.get("actions", b).reshape(-1, 2) for b in data.batches(train_idx, len(data), None)])
         # Isotropic scale, zero mean: keeps the normalisation invariant under the dihedral group.
         net.action_mean.zero_()
         net.action_std.fill_(float(np.sqrt((acts.astype(np.float64) ** 2).mean())))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
-    new_inputs = scaled_new_inputs(policy, args.widened_lr_scale)
+    new_weights = scaled_new_weights(policy, args.widened_lr_scale)
     # What the saved batch order indexes into: a resume on other data or another split would train on
     # the wrong graphs.
     split = {"files": data.files, "graphs": len(data), "val_fraction": args.val_fraction, "seed": args.seed}
@@ -391,11 +413,11 @@ def main():
             loss = objective(predict(x, a), y, far)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            if new_inputs:
-                new_inputs.before_step()
+            if new_weights:
+                new_weights.before_step()
             opt.step()
-            if new_inputs:
-                new_inputs.after_step()
+            if new_weights:
+                new_weights.after_step()
             run.add_batch(loss.item(), len(idx), y.shape[0] * y.shape[1])
             bar.set_postfix(loss=f"{run.train_loss:.4f}")
             run.elapsed_s = time.time() - t0

@@ -354,7 +354,7 @@ def test_widened_network_acts_as_the_original_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(loaded.act_batched(x6, adj), paper.act_batched(x4, adj))
     with pytest.raises(CheckpointError, match="sensing.fine_map_px: checkpoint 32 vs config 0"):
         LpacPolicy.load(tmp_path / "wide.pt", cfg)
-    with pytest.raises(CheckpointError, match="from 32 to 32"):
+    with pytest.raises(CheckpointError, match="nothing to widen"):
         widen_to(wide, multiscale)
     with pytest.raises(CheckpointError, match="model.gnn_hidden_dim: model 512 vs config 64"):
         widen_to(paper, multiscale.replace(**{"model.gnn_hidden_dim": 64}))
@@ -370,6 +370,49 @@ def test_staged_equals_batched_with_the_fine_channels(n):
     with torch.no_grad():
         torch.testing.assert_close(staged_forward(net, x, adj), net(x[None], torch.from_numpy(adj)[None])[0],
                                    atol=1e-5, rtol=1e-5)
+
+
+def test_wider_messages_start_as_the_narrow_network(tmp_path):
+    """widen_to with more perception features (the first GNN layer's messages): old weights copied, new
+    head rows fresh, new first-filter columns zero, so the actions equal the narrow network's to float
+    rounding (batched, robot by robot, delayed); training reaches the new weights through those columns,
+    decentralized still equals batched, and a saved narrow checkpoint widens on load when asked."""
+    cfg = Config().replace(**{"world.size_m": 512.0})
+    wide_cfg = cfg.replace(**{"model.cnn_feature_dim": 64})
+    narrow = randomised_policy(cfg, 3)
+    wide = widen_to(narrow, wide_cfg)
+    assert wide.meta["widened_from_features"] == 32 and "widened_from_channels" not in wide.meta
+    head, old_head = wide.net.perception.head[1], narrow.net.perception.head[1]
+    assert head.weight.shape == (64, old_head.weight.shape[1]) and torch.equal(head.weight[:32], old_head.weight)
+    assert torch.equal(head.bias[:32], old_head.bias) and head.weight[32:].abs().sum() > 0
+    for tap, old_tap in zip(wide.net.gnn[0].taps, narrow.net.gnn[0].taps):
+        assert tap.weight.shape == (512, 64) and (tap.weight[:, 32:] == 0).all()
+        assert torch.equal(tap.weight[:, :32], old_tap.weight)
+    rng = np.random.default_rng(4)
+    x, adj = rng.normal(size=(9, 4, 32, 32)).astype(np.float32), random_graph(rng, 9, p=0.5)
+    for act in ("act_batched", "act_staged"):
+        np.testing.assert_allclose(getattr(wide, act)(x, adj), getattr(narrow, act)(x, adj), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(wide.act_delayed(x, adj)[0], narrow.act_delayed(x, adj)[0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(wide.act_staged(x, adj), wide.act_batched(x, adj), rtol=1e-5, atol=1e-5)
+    delayed, sent = wide.act_delayed(x, adj)
+    staged, staged_sent = wide.act_delayed_staged(x, adj)
+    np.testing.assert_allclose(staged, delayed, rtol=1e-5, atol=1e-5)
+    assert staged_sent[0][0].shape == (3, 64)           # what a robot sends for the first layer is 64 wide
+    wide.net.train()
+    wide.net(torch.from_numpy(x)[None], torch.from_numpy(adj)[None]).square().mean().backward()
+    assert all(tap.weight.grad[:, 32:].abs().sum() > 0 for tap in wide.net.gnn[0].taps)
+    wide.net.eval()
+    narrow.save(tmp_path / "narrow.pt")
+    with pytest.raises(CheckpointError, match="model.cnn_feature_dim: checkpoint 32 vs config 64.*warm-starts"):
+        LpacPolicy.load(tmp_path / "narrow.pt", wide_cfg)
+    loaded = LpacPolicy.load(tmp_path / "narrow.pt", wide_cfg, widen=True)
+    np.testing.assert_allclose(loaded.act_batched(x, adj), narrow.act_batched(x, adj), rtol=1e-5, atol=1e-6)
+    both = widen_to(narrow, wide_cfg.replace(**{"sensing.fine_map_px": 32}))
+    assert both.meta["widened_from_channels"] == 4 and both.meta["widened_from_features"] == 32
+    x6 = np.concatenate([x, rng.normal(size=(9, 2, 32, 32)).astype(np.float32)], axis=1)
+    np.testing.assert_allclose(both.act_batched(x6, adj), narrow.act_batched(x, adj), rtol=1e-5, atol=1e-6)
+    with pytest.raises(CheckpointError, match="model.cnn_feature_dim: model 64 vs config 32"):
+        widen_to(wide, cfg)                             # narrowing is not widening
 
 
 def test_loading_flushes_subnormal_weights(tmp_path):

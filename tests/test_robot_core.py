@@ -457,6 +457,32 @@ def test_lpac_cores_with_the_fine_crop_equal_the_batched_network_on_the_swarms_i
         pos = integrate(pos, v, cfg)
 
 
+@pytest.mark.parametrize("gnn_mode", ["exact", "delayed"])
+def test_lpac_cores_with_wider_messages_equal_the_batched_network(gnn_mode):
+    """model.cnn_feature_dim 48 (wider first-layer GNN messages, config/lpac_wide_messages.toml's
+    kind): the cores' packets carry the wider hop values and their actions equal the batched forward
+    (exact) or the delayed graph filter (delayed) to 1e-5, step after step."""
+    from robot_node.perception import swarm_inputs
+    cfg = _cfg(**{"model.cnn_feature_dim": 48, "runtime.gnn_mode": gnn_mode})
+    policy = _policy(cfg)
+    sw = Swarm(cfg, "lpac", policy)
+    sw.start()
+    assert sw.cores[0].widths[0] == 48
+    pos, previous = START.copy(), None
+    for step in range(3):
+        adj = comm_adjacency(pos, cfg.comm.comm_radius_m)
+        sw.world_step(step, pos)
+        inputs = swarm_inputs([sw.cores[i].maps for i in range(N)], pos, adj, sw.lambdas, cfg)
+        v = np.array([sw.commands(i)[step] for i in range(N)])
+        if gnn_mode == "exact":
+            want = policy.act_batched(inputs, adj)
+        else:
+            want, previous = policy.act_delayed(inputs, adj, previous)
+        np.testing.assert_allclose(v, want, atol=1e-5, rtol=0)
+        pos = integrate(pos, v, cfg)
+    assert np.abs(v).max() > 0.1
+
+
 def test_cdr_packets_give_the_same_commands_bit_for_bit_and_malformed_ones_are_counted():
     """runtime.packet_path lean: the cores take the packets as CDR bytes (raw subscriptions) and act
     exactly as on the typed messages; bytes that are no GnnPacket are dropped as malformed_cdr."""

@@ -430,7 +430,7 @@ def test_widened_lr_scale_multiplies_the_step_of_the_new_input_weights_only():
     """Adam steps each weight by about lr on its first step whatever its gradient's size: with the
     scale, the widened channels' first-layer weights step scale x lr, every other weight as without."""
     import torch
-    from scripts.train import ScaledNewInputs
+    from scripts.train import ScaledNewWeights
 
     def one_step(scale):
         torch.manual_seed(0)
@@ -439,7 +439,7 @@ def test_widened_lr_scale_multiplies_the_step_of_the_new_input_weights_only():
             conv.weight[:, 4:] = 0.0                      # widened: zero on the new channels
         before = conv.weight.detach().clone()
         opt = torch.optim.Adam(conv.parameters(), lr=1e-3)
-        hook = ScaledNewInputs(conv.weight, 4, scale)
+        hook = ScaledNewWeights([(conv.weight, (slice(None), slice(4, None)))], scale)
         conv(torch.randn(2, 6, 5, 5)).square().mean().backward()
         hook.before_step()
         opt.step()
@@ -451,6 +451,46 @@ def test_widened_lr_scale_multiplies_the_step_of_the_new_input_weights_only():
     torch.testing.assert_close(b10, b1, rtol=0, atol=0)
     torch.testing.assert_close(d10[:, 4:], 10 * d1[:, 4:])
     assert d1[:, 4:].abs().max() > 0
+
+
+def test_widened_lr_scale_covers_the_new_perception_features():
+    """Wider messages: the new head rows and the first graph filter's new columns step scale x lr; the
+    weights copied from the narrow network step as without the scale."""
+    import torch
+    from robot_node.lpac import LpacPolicy, widen_to
+    from scripts.train import ScaledNewWeights, widened_weights
+    from world_sim.config import load_config
+
+    cfg = load_config(TINY)
+    wide_cfg = cfg.replace(**{"model.cnn_feature_dim": cfg.model.cnn_feature_dim + 8})
+
+    def one_step(scale):
+        torch.manual_seed(0)
+        policy = widen_to(LpacPolicy.new(cfg), wide_cfg)
+        net = policy.net.train()
+        before = {k: v.detach().clone() for k, v in net.named_parameters()}
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        hook = ScaledNewWeights(widened_weights(policy), scale)
+        x = torch.randn(1, 5, 4, cfg.sensing.cnn_map_px, cfg.sensing.cnn_map_px)
+        net(x, torch.ones(1, 5, 5, dtype=torch.bool)).square().mean().backward()
+        hook.before_step()
+        opt.step()
+        hook.after_step()
+        return {k: v.detach() - before[k] for k, v in net.named_parameters()}
+
+    d1, d10 = one_step(1.0), one_step(10.0)
+    f = cfg.model.cnn_feature_dim
+    new = {"perception.head.1.weight": (slice(f, None),), "perception.head.1.bias": (slice(f, None),)}
+    new |= {f"gnn.0.taps.{k}.weight": (slice(None), slice(f, None)) for k in range(cfg.model.gnn_hops + 1)}
+    for name in d1:
+        if name in new:
+            torch.testing.assert_close(d10[name][new[name]], 10 * d1[name][new[name]])
+            mask = torch.ones_like(d1[name], dtype=torch.bool)
+            mask[new[name]] = False
+            torch.testing.assert_close(d10[name][mask], d1[name][mask], rtol=0, atol=0)
+        else:
+            torch.testing.assert_close(d10[name], d1[name], rtol=0, atol=0)
+    assert d1["gnn.0.taps.1.weight"][:, f:].abs().max() > 0
 
 
 def test_multiscale_dagger_warm_start_and_evaluation_from_a_4_channel_checkpoint(tmp_path):
