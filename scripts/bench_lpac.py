@@ -3,8 +3,9 @@
 Per robot and step, as the ROS node runs it: building the perception input, the CNN (BatchNorm
 folded; the unfolded layers are the baseline, timed in alternating blocks), one graph-filter hop
 (neighbour sum) and one layer's combine, the action MLP.  Each figure is a median over blocks.
-Training: robot samples per second for fp32 and bf16 autocast on --threads threads (ratio
-printed; --train 0 leaves it out).  --config FILE times that config's network and input (e.g.
+Training: robot samples per second for fp32 (the convolutions channels-last, as scripts/train.py
+trains them, against contiguous, in alternating blocks) and bf16 autocast on --threads threads
+(ratios printed; --train 0 leaves it out).  --config FILE times that config's network and input (e.g.
 config/lpac_multiscale.toml: 6 input channels).  Last line key=value.
 """
 from __future__ import annotations
@@ -93,20 +94,33 @@ def main():
     adj = torch.rand(b, n, n) < 0.2
     adj = adj | adj.transpose(1, 2)
     yb = torch.randn(b, n, 2)
-    rates = {}
-    for bf16 in (False, True):
-        def step():
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                out = net(xb, adj)
-            loss = ((out.float() - yb) ** 2).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        rates[bf16] = b * n / (timed_ms(step, 5, blocks=1) / 1e3)
-        print(f"training {'bf16' if bf16 else 'fp32'}: {rates[bf16]:.0f} robot samples/s on {args.threads} threads")
-    print(f"{inference} train_fp32_sps={rates[False]:.0f} "
-          f"train_bf16_sps={rates[True]:.0f} bf16_speedup={rates[True] / rates[False]:.2f}")
 
+    def step(bf16=False):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out = net(xb, adj)
+        loss = ((out.float() - yb) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    def layout(memory_format):
+        def run():
+            net.perception.to(memory_format=memory_format)
+            step()
+        return run
+
+    # scripts/train.py's default layout (channels last) against the contiguous one, alternating blocks
+    t_last, t_contiguous, last_speedup = paired_ms(layout(torch.channels_last), layout(torch.contiguous_format),
+                                                   repeats=3, blocks=5)
+    net.perception.to(memory_format=torch.contiguous_format)
+    rates = {False: b * n / (t_contiguous / 1e3)}
+    print(f"training fp32: {rates[False]:.0f} robot samples/s on {args.threads} threads, "
+          f"{b * n / (t_last / 1e3):.0f} with the convolutions channels-last ({last_speedup:.2f}x, paired blocks)")
+    rates[True] = b * n / (timed_ms(lambda: step(True), 5, blocks=1) / 1e3)
+    print(f"training bf16: {rates[True]:.0f} robot samples/s on {args.threads} threads")
+    print(f"{inference} train_fp32_sps={rates[False]:.0f} train_fp32_channels_last_sps={b * n / (t_last / 1e3):.0f} "
+          f"channels_last_speedup={last_speedup:.2f} train_bf16_sps={rates[True]:.0f} "
+          f"bf16_speedup={rates[True] / rates[False]:.2f}")
 
 if __name__ == "__main__":
     main()

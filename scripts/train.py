@@ -76,8 +76,8 @@ class Args:
                                         # (new channels or features; zero at the start: they learn slowly)
     far_weight: float = 1.0             # weight of robots whose label goal is beyond one CNN pixel (1: paper)
     direction_weight: float = 0.0       # + this x (1 - cos(action, label)) per robot whose label moves (0: paper)
-    channels_last: int = 1              # the convolutions in channels-last layout: the same function, faster
-                                        # on this CPU (docs/lpac_diagnosis.md, section 13)
+    channels_last: int = -1             # the convolutions in channels-last layout (the same function): 1 on,
+                                        # 0 off, -1 in fp32 only (1.36x there, no gain in bf16: scripts/bench_lpac.py)
 
 
 def parse_args() -> Args:
@@ -326,7 +326,7 @@ def main():
 
     policy = LpacPolicy.load(args.init, cfg, widen=True) if args.init else LpacPolicy.new(cfg)
     net = policy.net.to(args.device)
-    if args.channels_last:
+    if args.channels_last == 1 or (args.channels_last < 0 and not args.bf16):
         net.perception.to(memory_format=torch.channels_last)
     if not args.init:
         acts = np.concatenate([data.get("actions", b).reshape(-1, 2) for b in data.batches(train_idx, len(data), None)])
