@@ -347,7 +347,8 @@ class LpacPolicy:
             raise CheckpointError(f"keys {bad} cannot differ from the checkpoint's (only {list(GENERALIZATION_KEYS)})")
         payload = _read_checkpoint(path)
         have = checkpoint_keys(payload)
-        narrower = {k: have[k] for k in WIDENING_KEYS if have[k] < _model_keys(cfg)[k]}
+        want = _model_keys(cfg)
+        narrower = {k: have[k] for k in WIDENING_KEYS if have[k] < want[k]}
         if widen and narrower:
             return widen_to(cls._from_payload(payload, path, cfg.replace(**narrower), may_differ), cfg)
         return cls._from_payload(payload, path, cfg, may_differ)

@@ -113,14 +113,15 @@ def main():
     t_last, t_contiguous, last_speedup = paired_ms(layout(torch.channels_last), layout(torch.contiguous_format),
                                                    repeats=3, blocks=5)
     net.perception.to(memory_format=torch.contiguous_format)
-    rates = {False: b * n / (t_contiguous / 1e3)}
-    print(f"training fp32: {rates[False]:.0f} robot samples/s on {args.threads} threads, "
-          f"{b * n / (t_last / 1e3):.0f} with the convolutions channels-last ({last_speedup:.2f}x, paired blocks)")
-    rates[True] = b * n / (timed_ms(lambda: step(True), 5, blocks=1) / 1e3)
-    print(f"training bf16: {rates[True]:.0f} robot samples/s on {args.threads} threads")
-    print(f"{inference} train_fp32_sps={rates[False]:.0f} train_fp32_channels_last_sps={b * n / (t_last / 1e3):.0f} "
-          f"channels_last_speedup={last_speedup:.2f} train_bf16_sps={rates[True]:.0f} "
-          f"bf16_speedup={rates[True] / rates[False]:.2f}")
+    fp32_sps, last_sps = b * n / (t_contiguous / 1e3), b * n / (t_last / 1e3)
+    print(f"training fp32: {fp32_sps:.0f} robot samples/s on {args.threads} threads, {last_sps:.0f} with the "
+          f"convolutions channels-last ({last_speedup:.2f}x, paired blocks)")
+    bf16_sps = b * n / (timed_ms(lambda: step(True), 5, blocks=1) / 1e3)
+    print(f"training bf16: {bf16_sps:.0f} robot samples/s on {args.threads} threads")
+    print(f"{inference} train_fp32_sps={fp32_sps:.0f} train_fp32_channels_last_sps={last_sps:.0f} "
+          f"channels_last_speedup={last_speedup:.2f} train_bf16_sps={bf16_sps:.0f} "
+          f"bf16_speedup={bf16_sps / fp32_sps:.2f}")
+
 
 if __name__ == "__main__":
     main()
