@@ -554,3 +554,36 @@ def test_bench_stack_counts_the_steps_whose_slowest_robot_waited():
     assert stalls(dict(steady) | {17: 0.7}) == (0, 0.7)  # under 4x the median step: not a stall
     n, slowest = stalls({})
     assert n == 0 and np.isnan(slowest)
+
+
+def _fair_folder(folder, finals, seed=7, envs=3):
+    """An evaluate.py --out folder: args.json and each controller's results, with the given final max costs."""
+    (folder / "results").mkdir(parents=True)
+    (folder / "args.json").write_text(
+        f'{{"envs": {envs}, "seed": {seed}, "robots": 4, "fields": 2, "steps": 1, "formulation": "fair"}}')
+    for controller, values in finals.items():
+        for e, v in enumerate(values):
+            np.savez(folder / "results" / f"env{e:04d}_{controller}.npz", costs=np.array([[9.0, 9.0], [v / 2, v]]))
+
+
+def test_compare_models_pairs_the_environments_and_refuses_other_ones(tmp_path):
+    _fair_folder(tmp_path / "ref" / "n4", {"lpac": [1.0, 2.0, 3.0], "ccvt": [2.0, 2.0, 2.0]})
+    _fair_folder(tmp_path / "new" / "n4", {"lpac": [0.5, 2.5, 2.4], "ccvt": [2.0, 2.0, 2.0]})
+    _fair_folder(tmp_path / "new" / "only_here", {"lpac": [1.0] * 3, "ccvt": [1.0] * 3})
+    out = tmp_path / "cmp"
+    lines = run("scripts/compare_models.py", f"ref={tmp_path / 'ref'}", f"new={tmp_path / 'new'}", "--out", str(out))
+    assert lines[-1] == "n4_new_paired=0.900"                       # (0.5 + 2.5 + 2.4) / (1 + 2 + 3)
+    assert "| n4 | new | 3 | 0.900 (0.900) | 33% | 0.900 | 2 / 3 |" in lines   # 0.25, 1.25, 1.2 over C-CVT
+    assert "| n4 | ref | 3 | 1.000 (1.000) | 33% | reference |  |" in lines
+    rows = (out / "compare.csv").read_text().splitlines()
+    assert rows[0] == "setting,model,env,final_max_cost,final_max_cost_over_baseline" and len(rows) == 7
+    assert "n4,new,2,2.4,1.2" in rows and (out / "compare.png").stat().st_size > 0
+
+    _fair_folder(tmp_path / "other" / "n4", {"lpac": [1.0] * 3, "ccvt": [1.0] * 3}, seed=8)
+    refused = subprocess.run([sys.executable, "scripts/compare_models.py", f"ref={tmp_path / 'ref'}",
+                              f"other={tmp_path / 'other'}", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert refused.returncode != 0 and "other evaluated other environments than ref (seed: 8 against 7)" in refused.stderr
+    (tmp_path / "new" / "n4" / "results" / "env0001_ccvt.npz").unlink()
+    refused = subprocess.run([sys.executable, "scripts/compare_models.py", f"ref={tmp_path / 'ref'}",
+                              f"new={tmp_path / 'new'}", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert refused.returncode != 0 and "env0001_ccvt.npz: missing or unreadable" in refused.stderr
