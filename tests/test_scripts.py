@@ -580,10 +580,15 @@ def test_compare_models_pairs_the_environments_and_refuses_other_ones(tmp_path):
     assert "n4,new,2,2.4,1.2" in rows and (out / "compare.png").stat().st_size > 0
 
     _fair_folder(tmp_path / "other" / "n4", {"lpac": [1.0] * 3, "ccvt": [1.0] * 3}, seed=8)
-    refused = subprocess.run([sys.executable, "scripts/compare_models.py", f"ref={tmp_path / 'ref'}",
-                              f"other={tmp_path / 'other'}", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
-    assert refused.returncode != 0 and "other evaluated other environments than ref (seed: 8 against 7)" in refused.stderr
+    def refused(*runs):
+        r = subprocess.run([sys.executable, "scripts/compare_models.py", *runs, "--out", str(out)], cwd=ROOT,
+                           capture_output=True, text=True)
+        assert r.returncode != 0
+        return r.stderr
+
+    assert "other evaluated other environments than ref (seed: 8 against 7)" in refused(
+        f"ref={tmp_path / 'ref'}", f"other={tmp_path / 'other'}")
     (tmp_path / "new" / "n4" / "results" / "env0001_ccvt.npz").unlink()
-    refused = subprocess.run([sys.executable, "scripts/compare_models.py", f"ref={tmp_path / 'ref'}",
-                              f"new={tmp_path / 'new'}", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
-    assert refused.returncode != 0 and "env0001_ccvt.npz: missing or unreadable" in refused.stderr
+    assert "env0001_ccvt.npz: missing or unreadable" in refused(f"ref={tmp_path / 'ref'}", f"new={tmp_path / 'new'}")
+    np.savez(tmp_path / "new" / "n4" / "results" / "env0001_ccvt.npz", costs=np.array([[1.0, 1.0], [np.nan, 1.0]]))
+    assert "with a non-finite or empty final step" in refused(f"ref={tmp_path / 'ref'}", f"new={tmp_path / 'new'}")
