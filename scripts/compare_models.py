@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scripts.evaluate import job_path
+
 SAME_ENVIRONMENTS = ("envs", "seed", "robots", "fields", "steps")
 
 
@@ -52,7 +54,6 @@ def parse_runs(specs: list[str]) -> dict[str, Path]:
 
 def common_settings(runs: dict[str, Path], asked: str) -> list[str]:
     held = [{p.parent.name for p in root.glob("*/args.json")} for root in runs.values()]
-    common = set.intersection(*held)
     if asked:
         settings = [s for s in asked.split(",") if s]
         missing = {label: [s for s in settings if s not in h] for label, h in zip(runs, held)}
@@ -60,6 +61,7 @@ def common_settings(runs: dict[str, Path], asked: str) -> list[str]:
         if missing:
             raise SystemExit(f"--settings: missing evaluate.py folders {missing}")
         return settings
+    common = set.intersection(*held)
     if not common:
         raise SystemExit("the runs share no setting folder (ROOT/<setting>/args.json)")
     return sorted(common)
@@ -78,7 +80,7 @@ def read_args(folder: Path) -> dict:
 def final_max_costs(folder: Path, envs: int, controller: str) -> np.ndarray:
     values = []
     for e in range(envs):
-        path = folder / "results" / f"env{e:04d}_{controller}.npz"
+        path = job_path(folder, e, controller, None)
         try:
             with np.load(path) as z:
                 costs = np.asarray(z["costs"], dtype=float)
@@ -154,10 +156,9 @@ def plot(results: dict[str, dict], baseline: str, path: Path) -> None:
     rng = np.random.default_rng(0)           # dot jitter only
     for j, label in enumerate(labels):
         x0 = np.arange(len(results)) + (j - (len(labels) - 1) / 2) * width
-        means = [np.mean(np.divide(*per_run[label])) for per_run in results.values()]
-        ax.bar(x0, means, width * 0.9, label=label, alpha=0.6)
-        for x, per_run in zip(x0, results.values()):
-            rel = np.divide(*per_run[label])
+        rels = [np.divide(*per_run[label]) for per_run in results.values()]     # final / baseline's, per env
+        ax.bar(x0, [rel.mean() for rel in rels], width * 0.9, label=label, alpha=0.6)
+        for x, rel in zip(x0, rels):
             ax.plot(x + rng.uniform(-width / 4, width / 4, len(rel)), rel, "k.", ms=3)
     ax.axhline(1.0, color="grey", lw=0.8)
     ax.set_xticks(np.arange(len(results)), list(results))
